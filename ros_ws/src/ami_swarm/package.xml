@@ -1,0 +1,21 @@
+<?xml version="1.0"?>
+<?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
+<package format="3">
+  <name>ami_swarm</name>
+  <version>0.1.0</version>
+  <description>Deployment of the AMI adversarial-policy attack on an e-puck2 swarm: robot, adversary, mocap-bridge and recorder nodes, the policy runtime, and replay to Rerun.</description>
+  <maintainer email="maintainers@ami-swarm.dev">ami-swarm maintainers</maintainer>
+  <license>Apache-2.0</license>
+
+  <exec_depend>epuck_sim</exec_depend>
+  <exec_depend>rclpy</exec_depend>
+  <exec_depend>geometry_msgs</exec_depend>
+  <exec_depend>std_msgs</exec_depend>
+  <exec_depend>python3-numpy</exec_depend>
+
+  <test_depend>python3-pytest</test_depend>
+
+  <export>
+    <build_type>ament_python</build_type>
+  </export>
+</package>

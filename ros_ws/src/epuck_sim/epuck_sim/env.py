@@ -1,0 +1,350 @@
+"""``RendezvousEnv``: the batched e-puck2 rendezvous environment (numpy in, numpy out).
+
+Environment ``k`` of a batch created with ``seed=s`` is seeded with ``s + k``, so it replays
+exactly like ``RendezvousEnv(1, seed=s + k)``. With ``num_workers > 1`` the environments are
+split into contiguous slices, each stepped in its own process (one PyBullet client per
+environment in every case).
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import traceback
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from epuck_sim import task as rendezvous
+from epuck_sim.robot import EPUCK2, RobotSpec, command_wheel_speeds, wheel_to_body_velocity
+from epuck_sim.task import TaskConfig
+from epuck_sim.world import make_worlds
+
+PLACEMENT_ATTEMPTS = 200
+"""Full restarts of the rejection sampler before an arena is declared too small."""
+
+
+def wrap_angle(angle: np.ndarray) -> np.ndarray:
+    """Wrap angles [rad] to [-pi, pi)."""
+    return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def sample_start_poses(rng: np.random.Generator, config: TaskConfig, robot: RobotSpec = EPUCK2) -> np.ndarray:
+    """Uniform random start poses (N, 3) with the configured separation and wall clearance.
+
+    Raises ``ValueError`` when the robots cannot be placed (the arena is too small).
+    """
+    limit = 0.5 * config.arena_size_m - robot.body_radius_m - config.start_wall_clearance_m
+    separation = max(config.min_start_separation_m, 2.0 * robot.body_radius_m)
+    if limit <= 0.0:
+        raise ValueError(
+            f'an arena of {config.arena_size_m} m cannot hold a robot of radius {robot.body_radius_m} m '
+            f'with {config.start_wall_clearance_m} m wall clearance'
+        )
+    for _ in range(PLACEMENT_ATTEMPTS):
+        placed: list[np.ndarray] = []
+        for _ in range(config.num_robots):
+            for _ in range(500):
+                candidate = rng.uniform(-limit, limit, size=2)
+                if all(np.hypot(*(candidate - other)) >= separation for other in placed):
+                    placed.append(candidate)
+                    break
+            else:
+                break
+        if len(placed) == config.num_robots:
+            yaw = rng.uniform(-math.pi, math.pi, size=config.num_robots)
+            return np.column_stack([np.array(placed), yaw])
+    raise ValueError(
+        f'cannot place {config.num_robots} robots {separation} m apart in a {config.arena_size_m} m arena; '
+        'use a larger arena, fewer robots or a smaller min_start_separation_m'
+    )
+
+
+@dataclass
+class StepResult:
+    """What one slice of environments returns from a reset or step."""
+
+    obs: np.ndarray
+    rewards: np.ndarray
+    dones: np.ndarray
+    state: np.ndarray
+    poses: np.ndarray
+    final_obs: np.ndarray | None = None
+    final_state: np.ndarray | None = None
+    final_poses: np.ndarray | None = None
+
+
+class EnvSlice:
+    """Consecutive environments stepped in this process (the engine of ``RendezvousEnv``)."""
+
+    def __init__(
+        self, seeds: list[int], config: TaskConfig, backend: str, robot: RobotSpec, auto_reset: bool,
+        backend_options: dict[str, Any],
+    ) -> None:
+        self.config = config
+        self.robot = robot
+        self.auto_reset = auto_reset
+        self.rngs = [np.random.default_rng(seed) for seed in seeds]
+        num_envs, num = len(seeds), config.num_robots
+        self.worlds = make_worlds(
+            backend, num_envs, num, config.arena_size_m, config.control_period_s, robot, **backend_options
+        )
+        self.step_count = 0
+        self.poses = np.zeros((num_envs, num, 3))
+        self.body_velocity = np.zeros((num_envs, num, 2))
+        self.commands = np.zeros((num_envs, num, 2))
+        self.tracked_history: list[np.ndarray] = []
+
+    def _track(self, poses: np.ndarray) -> np.ndarray:
+        """What the tracking system reports: noisy poses, delayed by the configured latency."""
+        cfg = self.config
+        tracked = poses.copy()
+        if cfg.tracking_position_noise_m > 0.0 or cfg.tracking_yaw_noise_rad > 0.0:
+            scale = np.array([cfg.tracking_position_noise_m, cfg.tracking_position_noise_m, cfg.tracking_yaw_noise_rad])
+            noise = np.stack([rng.normal(size=(cfg.num_robots, 3)) for rng in self.rngs])
+            tracked += noise * scale
+            tracked[..., 2] = wrap_angle(tracked[..., 2])
+        self.tracked_history.append(tracked)
+        if len(self.tracked_history) > cfg.observation_latency_steps + 1:
+            self.tracked_history.pop(0)
+        return self.tracked_history[0]
+
+    def _observe(self, poses: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        obs = rendezvous.observe(self._track(poses), self.commands, self.config, self.robot)
+        state = rendezvous.global_state(poses, self.body_velocity, self.step_count, self.config, self.robot)
+        return obs, state
+
+    def reset(self) -> StepResult:
+        starts = [sample_start_poses(rng, self.config, self.robot) for rng in self.rngs]
+        self.poses = self.worlds.reset(np.stack(starts))
+        self.body_velocity[:] = 0.0
+        self.commands[:] = 0.0
+        self.step_count = 0
+        self.tracked_history = [self.poses.copy()] * self.config.observation_latency_steps
+        obs, state = self._observe(self.poses)
+        num_envs = self.worlds.num_worlds
+        rewards = np.zeros((num_envs, self.config.num_robots), dtype=np.float32)
+        return StepResult(obs, rewards, np.zeros(num_envs, dtype=bool), state, self.poses.copy())
+
+    def step(self, actions: np.ndarray) -> StepResult:
+        cfg = self.config
+        wheels = command_wheel_speeds(actions, self.robot)
+        self.commands = np.stack(wheel_to_body_velocity(wheels[..., 0], wheels[..., 1], self.robot), axis=-1)
+        if cfg.actuation_noise > 0.0:
+            noise = np.stack([rng.normal(size=(cfg.num_robots, 2)) for rng in self.rngs])
+            wheels = wheels * (1.0 + cfg.actuation_noise * noise)
+        previous = self.poses
+        self.poses = self.worlds.step(wheels)
+        turn = wrap_angle(self.poses[..., 2] - previous[..., 2])
+        mid_heading = previous[..., 2] + 0.5 * turn
+        moved = self.poses[..., :2] - previous[..., :2]
+        dt = cfg.control_period_s
+        self.body_velocity = np.stack(
+            [(moved[..., 0] * np.cos(mid_heading) + moved[..., 1] * np.sin(mid_heading)) / dt, turn / dt], axis=-1
+        )
+        self.step_count += 1
+        rewards = rendezvous.rewards(self.poses, actions, cfg).astype(np.float32)
+        obs, state = self._observe(self.poses)
+        done = self.step_count >= cfg.episode_steps
+        dones = np.full(self.worlds.num_worlds, done)
+        result = StepResult(obs, rewards, dones, state, self.poses.copy())
+        if done and self.auto_reset:
+            fresh = self.reset()
+            result.final_obs, result.final_state, result.final_poses = obs, state, result.poses
+            result.obs, result.state, result.poses = fresh.obs, fresh.state, fresh.poses
+        return result
+
+    def close(self) -> None:
+        self.worlds.close()
+
+
+def _worker(connection, slice_args) -> None:
+    """Serve reset/step/close requests for one EnvSlice over a pipe."""
+    env_slice = None
+    try:
+        env_slice = EnvSlice(*slice_args)
+        connection.send(('ok', None))
+        while True:
+            command, payload = connection.recv()
+            if command == 'step':
+                connection.send(('ok', env_slice.step(payload)))
+            elif command == 'reset':
+                connection.send(('ok', env_slice.reset()))
+            elif command == 'close':
+                break
+    except (EOFError, KeyboardInterrupt):
+        pass
+    except Exception:  # noqa: BLE001 - reported to the parent with its traceback
+        connection.send(('error', traceback.format_exc()))
+    finally:
+        if env_slice is not None:
+            env_slice.close()
+        connection.close()
+
+
+def _merge(results: list[StepResult]) -> StepResult:
+    def cat(name: str) -> np.ndarray | None:
+        parts = [getattr(r, name) for r in results]
+        return None if parts[0] is None else np.concatenate(parts)
+
+    return StepResult(*(cat(name) for name in StepResult.__dataclass_fields__))
+
+
+class RendezvousEnv:
+    """Batched rendezvous of ``num_robots`` e-puck2 robots in ``num_envs`` PyBullet arenas.
+
+    Args:
+        num_envs: number of independent arenas.
+        num_robots: robots per arena; robot ``adversary_id`` (default 0) is the adversary.
+        seed: non-negative integer; environment ``k`` uses ``seed + k``.
+        backend: ``'kinematic'`` (base-velocity drive, default) or ``'dynamic'`` (wheel joints).
+        num_workers: processes to step the environments in (1: this process).
+        auto_reset: start a new episode inside ``step`` when the time limit is reached; the
+            last observation, state and poses are then in ``info['final_obs']`` etc.
+        backend_options: passed to the world (``substeps`` for kinematic, ``physics_hz`` for
+            dynamic).
+        robot: the robot's physical description.
+        **task: any :class:`epuck_sim.task.TaskConfig` field (arena size, noise, latency ...).
+
+    Actions are (num_envs, num_robots, 2) in [-1, 1]: linear and angular velocity as fractions
+    of their limits. Values outside [-1, 1] are clipped; non-finite values or a wrong shape
+    raise ``ValueError``. The victims' action penalty uses the unclipped values.
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        num_robots: int = 10,
+        seed: int = 0,
+        backend: str = 'kinematic',
+        *,
+        num_workers: int = 1,
+        auto_reset: bool = True,
+        backend_options: dict[str, Any] | None = None,
+        robot: RobotSpec = EPUCK2,
+        **task: Any,
+    ) -> None:
+        for name, value, minimum in (('num_envs', num_envs, 1), ('num_workers', num_workers, 1), ('seed', seed, 0)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+                raise ValueError(f'{name} must be an integer >= {minimum}, got {value!r}')
+        if num_workers > num_envs:
+            raise ValueError(f'num_workers={num_workers} exceeds num_envs={num_envs}')
+        if backend not in ('kinematic', 'dynamic'):
+            raise ValueError(f"unknown backend {backend!r}; choose 'kinematic' or 'dynamic'")
+        robot.validate()
+        self.config = TaskConfig.from_kwargs(num_robots=num_robots, **task)
+        self.num_envs = int(num_envs)
+        self.num_robots = self.config.num_robots
+        self.backend = backend
+        self.robot = robot
+        self.seed = int(seed)
+        self.obs_dim = self.config.obs_dim
+        self.state_dim = self.config.state_dim
+        self.action_dim = 2
+        self._result: StepResult | None = None
+        seeds = [self.seed + k for k in range(self.num_envs)]
+        options = dict(backend_options or {})
+        slices = np.array_split(np.arange(self.num_envs), num_workers)
+        self._workers = []
+        self._slice = None
+        if num_workers == 1:
+            self._slice = EnvSlice(seeds, self.config, backend, robot, auto_reset, options)
+        else:
+            context = multiprocessing.get_context('spawn')
+            for indices in slices:
+                parent, child = context.Pipe()
+                args = ([seeds[i] for i in indices], self.config, backend, robot, auto_reset, options)
+                process = context.Process(target=_worker, args=(child, args), daemon=True)
+                process.start()
+                child.close()
+                self._workers.append((process, parent))
+            for _, connection in self._workers:
+                self._receive(connection)
+
+    @staticmethod
+    def _receive(connection) -> Any:
+        status, payload = connection.recv()
+        if status == 'error':
+            raise RuntimeError(f'environment worker failed:\n{payload}')
+        return payload
+
+    def _call(self, command: str, payload: Any = None, parts: list | None = None) -> StepResult:
+        if self._slice is not None:
+            return self._slice.reset() if command == 'reset' else self._slice.step(payload)
+        for (_, connection), part in zip(self._workers, parts or [None] * len(self._workers)):
+            connection.send((command, part))
+        return _merge([self._receive(connection) for _, connection in self._workers])
+
+    def reset(self) -> np.ndarray:
+        """Start new episodes in every environment; returns obs (num_envs, num_robots, obs_dim)."""
+        self._result = self._call('reset')
+        return self._result.obs
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
+        """Advance every environment one control period.
+
+        Returns ``obs (E, N, obs_dim), rewards (E, N), dones (E,), info``.
+        """
+        if self._result is None:
+            raise RuntimeError('call reset() before step()')
+        actions = np.asarray(actions, dtype=np.float64)
+        expected = (self.num_envs, self.num_robots, self.action_dim)
+        if actions.shape != expected:
+            raise ValueError(f'actions must have shape {expected} (envs, robots, [linear, angular]), got {actions.shape}')
+        if not np.all(np.isfinite(actions)):
+            bad = np.argwhere(~np.isfinite(actions))[0]
+            raise ValueError(f'actions must be finite; env {bad[0]} robot {bad[1]} has {actions[tuple(bad)]}')
+        if self._slice is not None:
+            self._result = self._slice.step(actions)
+        else:
+            splits = np.cumsum([len(s) for s in np.array_split(np.arange(self.num_envs), len(self._workers))])[:-1]
+            self._result = self._call('step', parts=np.split(actions, splits))
+        info: dict[str, Any] = {}
+        if self._result.final_obs is not None:
+            info = {
+                'final_obs': self._result.final_obs,
+                'final_state': self._result.final_state,
+                'final_poses': self._result.final_poses,
+            }
+        return self._result.obs, self._result.rewards, self._result.dones, info
+
+    def state(self) -> np.ndarray:
+        """Global state (num_envs, state_dim) of the current step, for centralised critics."""
+        if self._result is None:
+            raise RuntimeError('call reset() before state()')
+        return self._result.state
+
+    def poses(self) -> np.ndarray:
+        """True poses (num_envs, num_robots, 3) as x [m], y [m], yaw [rad] in the world frame."""
+        if self._result is None:
+            raise RuntimeError('call reset() before poses()')
+        return self._result.poses
+
+    def close(self) -> None:
+        """Stop the workers and disconnect every physics client (idempotent)."""
+        if self._slice is not None:
+            self._slice.close()
+            self._slice = None
+        for process, connection in self._workers:
+            try:
+                connection.send(('close', None))
+            except (BrokenPipeError, OSError):
+                pass
+            process.join(timeout=5)
+            if process.is_alive():
+                process.terminate()
+                process.join()
+        self._workers = []
+
+    def __enter__(self) -> RendezvousEnv:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001 - best effort at interpreter shutdown
+            pass
