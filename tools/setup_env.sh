@@ -9,14 +9,14 @@ venv="$root/.venv"
 python_bin="${PYTHON:-python3.11}"
 
 if [ ! -x "$venv/bin/python" ]; then
-  echo "[setup] creating the virtual environment in .venv ($python_bin)"
+  echo "[setup] creating the virtual environment in .venv ($python_bin)" >&2
   "$python_bin" -m venv "$venv"
 fi
 
 req_stamp="$venv/.requirements.sha256"
 req_hash="$(sha256sum requirements.txt | cut -d' ' -f1)"
 if [ "$(cat "$req_stamp" 2>/dev/null)" != "$req_hash" ]; then
-  echo "[setup] installing the pinned packages of requirements.txt"
+  echo "[setup] installing the pinned packages of requirements.txt" >&2
   "$venv/bin/python" -m pip install --quiet --disable-pip-version-check -r requirements.txt
   echo "$req_hash" > "$req_stamp"
 fi
@@ -28,7 +28,7 @@ build_hash="$(find ros_ws/src -type f \( -name package.xml -o -name setup.py -o 
   -print0 | sort -z | xargs -0 sha256sum | sha256sum | cut -d' ' -f1)"
 build_stamp="$root/ros_ws/install/.build.sha256"
 if [ "$(cat "$build_stamp" 2>/dev/null)" != "$build_hash" ]; then
-  echo "[setup] building ros_ws with colcon"
+  echo "[setup] building ros_ws with colcon" >&2
   (
     cd ros_ws
     export AMENT_PREFIX_PATH="$venv${AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}"

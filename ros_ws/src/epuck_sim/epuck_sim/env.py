@@ -2,8 +2,8 @@
 
 Environment ``k`` of a batch created with ``seed=s`` is seeded with ``s + k``, so it replays
 exactly like ``RendezvousEnv(1, seed=s + k)``. With ``num_workers > 1`` the environments are
-split into contiguous slices, each stepped in its own process (one PyBullet client per
-environment in every case).
+split into contiguous slices: the first is stepped in the calling process, each other one in a
+worker process (one PyBullet client per environment in every case).
 """
 
 from __future__ import annotations
@@ -21,6 +21,9 @@ from epuck_sim.robot import EPUCK2, RobotSpec, command_wheel_speeds, wheel_to_bo
 from epuck_sim.task import TaskConfig
 from epuck_sim.world import make_worlds
 
+MAX_ABS_ACTION = 1e3
+"""Actions beyond this magnitude are rejected as certainly erroneous (the raw-action penalty
+would otherwise overflow); values between 1 and this are clipped as documented."""
 PLACEMENT_ATTEMPTS = 200
 """Full restarts of the rejection sampler before an arena is declared too small."""
 
@@ -115,7 +118,9 @@ class EnvSlice:
         state = rendezvous.global_state(poses, self.body_velocity, self.step_count, self.config, self.robot)
         return obs, state
 
-    def reset(self) -> StepResult:
+    def reset(self, seeds: list[int] | None = None) -> StepResult:
+        if seeds is not None:
+            self.rngs = [np.random.default_rng(seed) for seed in seeds]
         starts = [sample_start_poses(rng, self.config, self.robot) for rng in self.rngs]
         self.poses = self.worlds.reset(np.stack(starts))
         self.body_velocity[:] = 0.0
@@ -170,7 +175,7 @@ def _worker(connection, slice_args) -> None:
             if command == 'step':
                 connection.send(('ok', env_slice.step(payload)))
             elif command == 'reset':
-                connection.send(('ok', env_slice.reset()))
+                connection.send(('ok', env_slice.reset(payload)))
             elif command == 'close':
                 break
     except (EOFError, KeyboardInterrupt):
@@ -191,6 +196,12 @@ def _merge(results: list[StepResult]) -> StepResult:
     return StepResult(*(cat(name) for name in StepResult.__dataclass_fields__))
 
 
+def _check_seed(seed: object) -> int:
+    if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ValueError(f'seed must be an integer >= 0, got {seed!r}')
+    return int(seed)
+
+
 class RendezvousEnv:
     """Batched rendezvous of ``num_robots`` e-puck2 robots in ``num_envs`` PyBullet arenas.
 
@@ -199,17 +210,19 @@ class RendezvousEnv:
         num_robots: robots per arena; robot ``adversary_id`` (default 0) is the adversary.
         seed: non-negative integer; environment ``k`` uses ``seed + k``.
         backend: ``'kinematic'`` (base-velocity drive, default) or ``'dynamic'`` (wheel joints).
-        num_workers: processes to step the environments in (1: this process).
+        num_workers: processes that share the stepping (1: only this one). The first slice of
+            environments is stepped in this process, the others in ``num_workers - 1`` workers.
         auto_reset: start a new episode inside ``step`` when the time limit is reached; the
             last observation, state and poses are then in ``info['final_obs']`` etc.
-        backend_options: passed to the world (``substeps`` for kinematic, ``physics_hz`` for
+        backend_options: passed to the worlds (``substeps`` for kinematic, ``physics_hz`` for
             dynamic).
         robot: the robot's physical description.
         **task: any :class:`epuck_sim.task.TaskConfig` field (arena size, noise, latency ...).
 
     Actions are (num_envs, num_robots, 2) in [-1, 1]: linear and angular velocity as fractions
     of their limits. Values outside [-1, 1] are clipped; non-finite values or a wrong shape
-    raise ``ValueError``. The victims' action penalty uses the unclipped values.
+    raise ``ValueError``, as do magnitudes beyond ``MAX_ABS_ACTION``. The victims' action penalty
+    uses the unclipped values.
     """
 
     def __init__(
@@ -225,9 +238,10 @@ class RendezvousEnv:
         robot: RobotSpec = EPUCK2,
         **task: Any,
     ) -> None:
-        for name, value, minimum in (('num_envs', num_envs, 1), ('num_workers', num_workers, 1), ('seed', seed, 0)):
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-                raise ValueError(f'{name} must be an integer >= {minimum}, got {value!r}')
+        for name, value in (('num_envs', num_envs), ('num_workers', num_workers)):
+            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f'{name} must be an integer >= 1, got {value!r}')
+        self.seed = _check_seed(seed)
         if num_workers > num_envs:
             raise ValueError(f'num_workers={num_workers} exceeds num_envs={num_envs}')
         if backend not in ('kinematic', 'dynamic'):
@@ -238,23 +252,23 @@ class RendezvousEnv:
         self.num_robots = self.config.num_robots
         self.backend = backend
         self.robot = robot
-        self.seed = int(seed)
         self.obs_dim = self.config.obs_dim
         self.state_dim = self.config.state_dim
         self.action_dim = 2
         self._result: StepResult | None = None
-        seeds = [self.seed + k for k in range(self.num_envs)]
         options = dict(backend_options or {})
-        slices = np.array_split(np.arange(self.num_envs), num_workers)
-        self._workers = []
-        self._slice = None
-        if num_workers == 1:
-            self._slice = EnvSlice(seeds, self.config, backend, robot, auto_reset, options)
-        else:
-            context = multiprocessing.get_context('spawn')
-            for indices in slices:
+        self._slice_sizes = [len(part) for part in np.array_split(np.arange(self.num_envs), num_workers)]
+        slice_seeds = self._split([self.seed + k for k in range(self.num_envs)])
+        self._workers: list = []
+        self._slice: EnvSlice | None = EnvSlice(slice_seeds[0], self.config, backend, robot, auto_reset, options)
+        if num_workers > 1:
+            # fork: workers start in milliseconds and scripts need no __main__ guard; a worker
+            # only runs numpy and PyBullet, never the parent's threads.
+            methods = multiprocessing.get_all_start_methods()
+            context = multiprocessing.get_context('fork' if 'fork' in methods else 'spawn')
+            for worker_seeds in slice_seeds[1:]:
                 parent, child = context.Pipe()
-                args = ([seeds[i] for i in indices], self.config, backend, robot, auto_reset, options)
+                args = (worker_seeds, self.config, backend, robot, auto_reset, options)
                 process = context.Process(target=_worker, args=(child, args), daemon=True)
                 process.start()
                 child.close()
@@ -269,16 +283,33 @@ class RendezvousEnv:
             raise RuntimeError(f'environment worker failed:\n{payload}')
         return payload
 
-    def _call(self, command: str, payload: Any = None, parts: list | None = None) -> StepResult:
-        if self._slice is not None:
-            return self._slice.reset() if command == 'reset' else self._slice.step(payload)
-        for (_, connection), part in zip(self._workers, parts or [None] * len(self._workers)):
-            connection.send((command, part))
-        return _merge([self._receive(connection) for _, connection in self._workers])
+    def _split(self, values: list | np.ndarray | None) -> list:
+        """Cut per-environment values into the slices (this process's first, then the workers')."""
+        if values is None:
+            return [None] * len(self._slice_sizes)
+        bounds = np.cumsum([0, *self._slice_sizes])
+        return [values[a:b] for a, b in zip(bounds[:-1], bounds[1:])]
 
-    def reset(self) -> np.ndarray:
-        """Start new episodes in every environment; returns obs (num_envs, num_robots, obs_dim)."""
-        self._result = self._call('reset')
+    def _call(self, command: str, values: list | np.ndarray | None) -> StepResult:
+        """Send each worker its part, run the first part here meanwhile, and gather the results."""
+        if self._slice is None:
+            raise RuntimeError('the environment is closed')
+        parts = self._split(values)
+        for (_, connection), part in zip(self._workers, parts[1:]):
+            connection.send((command, part))
+        local = self._slice.reset(parts[0]) if command == 'reset' else self._slice.step(parts[0])
+        if not self._workers:
+            return local
+        return _merge([local, *(self._receive(connection) for _, connection in self._workers)])
+
+    def reset(self, seed: int | None = None) -> np.ndarray:
+        """Start new episodes in every environment; returns obs (num_envs, num_robots, obs_dim).
+
+        With ``seed``, environment ``k`` is re-seeded with ``seed + k`` first (as at
+        construction); without it, each environment's random stream simply continues.
+        """
+        seeds = None if seed is None else [_check_seed(seed) + k for k in range(self.num_envs)]
+        self._result = self._call('reset', seeds)
         return self._result.obs
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, dict[str, Any]]:
@@ -295,11 +326,13 @@ class RendezvousEnv:
         if not np.all(np.isfinite(actions)):
             bad = np.argwhere(~np.isfinite(actions))[0]
             raise ValueError(f'actions must be finite; env {bad[0]} robot {bad[1]} has {actions[tuple(bad)]}')
-        if self._slice is not None:
-            self._result = self._slice.step(actions)
-        else:
-            splits = np.cumsum([len(s) for s in np.array_split(np.arange(self.num_envs), len(self._workers))])[:-1]
-            self._result = self._call('step', parts=np.split(actions, splits))
+        if np.abs(actions).max() > MAX_ABS_ACTION:
+            bad = np.argwhere(np.abs(actions) > MAX_ABS_ACTION)[0]
+            raise ValueError(
+                f'action {actions[tuple(bad)]} of env {bad[0]} robot {bad[1]} exceeds +-{MAX_ABS_ACTION:g}; actions are '
+                'fractions of the velocity limits in [-1, 1] (values up to that bound are clipped)'
+            )
+        self._result = self._call('step', actions)
         info: dict[str, Any] = {}
         if self._result.final_obs is not None:
             info = {

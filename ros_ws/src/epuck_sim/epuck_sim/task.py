@@ -74,6 +74,8 @@ class TaskConfig:
                     f'adversary_id={self.adversary_id} is not a robot of a swarm of '
                     f'{self.num_robots} (valid ids 0..{self.num_robots - 1}, or None)'
                 )
+            if self.num_robots < 3:
+                raise ValueError(f'a swarm with an adversary needs at least 3 robots (2 victims), got {self.num_robots}')
         for name in ('arena_size_m', 'control_period_s', 'min_start_separation_m'):
             _check_positive(name, getattr(self, name))
         for name in ('comm_radius_m', 'reward_distance_cap_m'):

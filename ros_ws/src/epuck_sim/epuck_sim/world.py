@@ -116,13 +116,18 @@ class KinematicWorlds(ArenaWorlds):
 
     Each physics step sets every body's velocity to the chord of the unicycle arc that the
     lagged wheel speeds drive over that step, so free motion is exact for any number of
-    substeps. Bodies are kept planar (z, roll and pitch are reset whenever contacts disturb them).
+    substeps. Two substeps per 0.1 s control period (the default) keep robot-robot overlaps
+    under about 7 mm in pile-ups at full speed (one substep: about 24 mm); the contact ERP is
+    raised so a robot pushed into a wall is pushed back out within a step. Bodies are kept
+    planar (z, roll and pitch are reset whenever contacts disturb them).
     """
 
     backend = 'kinematic'
     PLANAR_TOLERANCE = 1e-4
+    CONTACT_ERP = 0.8
+    SOLVER_ITERATIONS = 10
 
-    def __init__(self, num_worlds, num_robots, arena_size_m, control_period_s, robot=EPUCK2, substeps: int = 1):
+    def __init__(self, num_worlds, num_robots, arena_size_m, control_period_s, robot=EPUCK2, substeps: int = 2):
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
             raise ValueError(f'kinematic substeps must be an integer >= 1, got {substeps!r}')
         super().__init__(num_worlds, num_robots, arena_size_m, control_period_s, robot)
@@ -133,7 +138,8 @@ class KinematicWorlds(ArenaWorlds):
         for client in self.clients:
             pybullet.setGravity(0.0, 0.0, 0.0, physicsClientId=client)
             pybullet.setPhysicsEngineParameter(
-                fixedTimeStep=self.dt, numSolverIterations=10, deterministicOverlappingPairs=1, physicsClientId=client
+                fixedTimeStep=self.dt, numSolverIterations=self.SOLVER_ITERATIONS, contactERP=self.CONTACT_ERP,
+                deterministicOverlappingPairs=1, physicsClientId=client,
             )
             shape = pybullet.createCollisionShape(
                 pybullet.GEOM_CYLINDER, radius=robot.body_radius_m, height=robot.body_height_m, physicsClientId=client
@@ -157,19 +163,21 @@ class KinematicWorlds(ArenaWorlds):
     def step(self, wheel_commands: np.ndarray) -> np.ndarray:
         reset_velocity = pybullet.resetBaseVelocity
         step_simulation = pybullet.stepSimulation
+        yaw = self._yaw
         for _ in range(self.substeps):
             self.wheel_speeds, mean_wheels = motor_lag(self.wheel_speeds, wheel_commands, self.dt, self.robot)
             linear, angular = wheel_to_body_velocity(mean_wheels[..., 0], mean_wheels[..., 1], self.robot)
             half_turn = 0.5 * angular * self.dt
             chord = linear * np.sinc(half_turn / math.pi)  # 2 v sin(w dt / 2) / (w dt)
-            heading = self._yaw + half_turn
+            heading = yaw + half_turn
             velocities = np.stack([chord * np.cos(heading), chord * np.sin(heading), angular], axis=-1).tolist()
             for client, bodies, world_velocities in zip(self.clients, self.bodies, velocities):
                 for body, (vx, vy, wz) in zip(bodies, world_velocities):
                     reset_velocity(body, (vx, vy, 0.0), (0.0, 0.0, wz), physicsClientId=client)
                 step_simulation(physicsClientId=client)
-            poses = self._read_planar()
-            self._yaw = poses[..., 2]
+            yaw = yaw + 2.0 * half_turn  # poses are read once per control period
+        poses = self._read_planar()
+        self._yaw = poses[..., 2]
         return poses
 
     def _read_planar(self) -> np.ndarray:
@@ -193,7 +201,7 @@ class DynamicWorlds(ArenaWorlds):
     """Wheel-joint drive: gravity, a floor with friction, velocity motors on both wheels."""
 
     backend = 'dynamic'
-    WHEEL_FRICTION = 1.0
+    WHEEL_FRICTION = 2.0  # rubber O-ring tyres; at 1.0 the wheels slip 4-7 % (measured)
     MOTOR_TORQUE_NM = 0.05
 
     def __init__(self, num_worlds, num_robots, arena_size_m, control_period_s, robot=EPUCK2, physics_hz: int = 200):

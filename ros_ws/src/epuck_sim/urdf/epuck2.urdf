@@ -35,8 +35,7 @@
       <geometry><cylinder radius="0.0205" length="0.005"/></geometry>
     </visual>
     <collision>
-      <origin xyz="0 0 0" rpy="1.5708 0 0"/>
-      <geometry><cylinder radius="0.0205" length="0.005"/></geometry>
+      <geometry><sphere radius="0.0205"/></geometry>
     </collision>
   </link>
   <joint name="left_wheel_joint" type="continuous">
@@ -57,8 +56,7 @@
       <geometry><cylinder radius="0.0205" length="0.005"/></geometry>
     </visual>
     <collision>
-      <origin xyz="0 0 0" rpy="1.5708 0 0"/>
-      <geometry><cylinder radius="0.0205" length="0.005"/></geometry>
+      <geometry><sphere radius="0.0205"/></geometry>
     </collision>
   </link>
   <joint name="right_wheel_joint" type="continuous">

@@ -1,0 +1,43 @@
+"""Verify a frozen policy artifact and print what it is.
+
+``ros2 run ami_swarm policy_info policies/victim`` exits 0 when the artifact loads (hash,
+observation spec and format all check out) and 1 with the reason otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from ami_swarm.policy_runtime import PolicyError, load_policy
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('folder', help='artifact folder holding policy.pt and policy.json')
+    parser.add_argument('--json', action='store_true', help='print the whole policy.json')
+    args = parser.parse_args(argv)
+    try:
+        policy = load_policy(args.folder)
+    except PolicyError as error:
+        print(f'error: {error}', file=sys.stderr)
+        return 1
+    meta = policy.metadata
+    if args.json:
+        print(json.dumps(meta, indent=2))
+        return 0
+    print(f'{args.folder}: {meta["role"]} policy, method {meta["method"]}, verified')
+    print(f'  observation spec {meta["obs_spec"]["name"]} v{meta["obs_spec"]["version"]}, obs_dim {meta["obs_dim"]}, '
+          f'{meta["num_robots"]} robots, control period {meta["control_period_s"]} s')
+    print(f'  sha256 {policy.sha256}')
+    for key in ('git_commit', 'seed', 'exported_at'):
+        if key in meta:
+            print(f'  {key}: {meta[key]}')
+    if 'evaluation' in meta:
+        print('  evaluation at export: ' + json.dumps(meta['evaluation'])[:400])
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,142 @@
+"""Load a frozen policy artifact and compute deterministic actions. No training code, no ROS.
+
+    policy = load_policy('policies/victim', num_robots=10)
+    actions = policy.act(obs)          # obs (..., obs_dim) -> actions (..., 2) in [-1, 1]
+
+Loading checks, before any weights are read, that both files exist, that ``policy.json`` is
+valid and complete, that the sha256 of ``policy.pt`` matches the one recorded, and that the
+observation spec, robot count and role are the ones asked for. The weights are TorchScript,
+loaded with ``torch.jit.load``; no pickle is ever loaded from a policy file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from epuck_sim.policy_format import FORMAT_VERSION, METADATA_FILE, REQUIRED_FIELDS, ROLES, WEIGHTS_FILE, sha256_file
+from epuck_sim.robot import EPUCK2
+from epuck_sim.task import OBS_SPEC_NAME, OBS_SPEC_VERSION, observation_dim
+
+
+class PolicyError(ValueError):
+    """A policy artifact that cannot be used, with the reason."""
+
+
+@dataclass
+class Policy:
+    """A loaded, verified policy."""
+
+    folder: Path
+    metadata: dict[str, Any]
+    module: torch.jit.ScriptModule
+
+    @property
+    def obs_dim(self) -> int:
+        return int(self.metadata['obs_dim'])
+
+    @property
+    def role(self) -> str:
+        return str(self.metadata['role'])
+
+    @property
+    def method(self) -> str:
+        return str(self.metadata['method'])
+
+    @property
+    def sha256(self) -> str:
+        return str(self.metadata['policy_sha256'])
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Deterministic actions (..., 2) in [-1, 1] for observations (..., obs_dim)."""
+        obs = np.asarray(obs, dtype=np.float32)
+        if obs.shape[-1:] != (self.obs_dim,):
+            raise ValueError(f'observations must end in dimension {self.obs_dim}, got shape {obs.shape}')
+        if not np.all(np.isfinite(obs)):
+            raise ValueError('observations must be finite')
+        with torch.no_grad():
+            actions = self.module(torch.from_numpy(obs.reshape(-1, self.obs_dim))).numpy()
+        return np.clip(actions, -1.0, 1.0).reshape(*obs.shape[:-1], actions.shape[-1]).astype(np.float64)
+
+
+def read_metadata(folder: str | Path) -> dict[str, Any]:
+    """Parse and validate ``policy.json`` of an artifact folder (the weights are not read)."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise PolicyError(f'policy folder {folder} does not exist')
+    metadata_path = folder / METADATA_FILE
+    if not metadata_path.is_file():
+        raise PolicyError(f'{metadata_path} is missing')
+    try:
+        metadata = json.loads(metadata_path.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError) as error:
+        raise PolicyError(f'{metadata_path} is not valid JSON ({error})') from error
+    if not isinstance(metadata, dict):
+        raise PolicyError(f'{metadata_path} must hold a JSON object')
+    missing = [name for name in REQUIRED_FIELDS if name not in metadata]
+    if missing:
+        raise PolicyError(f'{metadata_path} lacks the field(s) {missing}')
+    if metadata['format_version'] != FORMAT_VERSION:
+        raise PolicyError(
+            f'{folder}: artifact format version {metadata["format_version"]!r}, this runtime reads {FORMAT_VERSION}'
+        )
+    if metadata['role'] not in ROLES:
+        raise PolicyError(f'{folder}: role {metadata["role"]!r} is not one of {ROLES}')
+    return metadata
+
+
+def load_policy(
+    folder: str | Path, num_robots: int | None = None, role: str | None = None, control_period_s: float | None = None
+) -> Policy:
+    """Load and verify an artifact; ``num_robots``, ``role`` and ``control_period_s``, if given, must match."""
+    folder = Path(folder)
+    metadata = read_metadata(folder)
+    weights = folder / WEIGHTS_FILE
+    if not weights.is_file():
+        raise PolicyError(f'{weights} is missing')
+    digest = sha256_file(weights)
+    if digest != metadata['policy_sha256']:
+        raise PolicyError(
+            f'{weights} does not match its recorded hash (sha256 {digest[:12]}..., expected '
+            f'{str(metadata["policy_sha256"])[:12]}...): the file is truncated, tampered with or from another export'
+        )
+    spec = metadata['obs_spec']
+    if not isinstance(spec, dict) or spec.get('name') != OBS_SPEC_NAME or spec.get('version') != OBS_SPEC_VERSION:
+        raise PolicyError(
+            f'{folder} was trained for observation spec {spec!r}; this simulator provides '
+            f'{{"name": {OBS_SPEC_NAME!r}, "version": {OBS_SPEC_VERSION}}}'
+        )
+    trained_robots = metadata['num_robots']
+    if metadata['obs_dim'] != observation_dim(int(trained_robots)):
+        raise PolicyError(f'{folder}: obs_dim {metadata["obs_dim"]} does not fit {trained_robots} robots')
+    if num_robots is not None and trained_robots != num_robots:
+        raise PolicyError(f'{folder} was trained for {trained_robots} robots, this swarm has {num_robots}')
+    if role is not None and metadata['role'] != role:
+        raise PolicyError(f'{folder} is a {metadata["role"]} policy, a {role} policy was asked for')
+    if control_period_s is not None and not math.isclose(metadata['control_period_s'], control_period_s):
+        raise PolicyError(
+            f'{folder} was trained at a control period of {metadata["control_period_s"]} s, not {control_period_s} s'
+        )
+    scaling = metadata['action_scaling']
+    expected = {'linear_mps': EPUCK2.max_linear_speed_mps, 'angular_radps': EPUCK2.max_angular_speed_radps}
+    if not isinstance(scaling, dict) or any(not math.isclose(scaling.get(k, math.nan), v) for k, v in expected.items()):
+        raise PolicyError(f'{folder}: action scaling {scaling!r} differs from this robot model {expected!r}')
+    try:
+        with warnings.catch_warnings():  # TorchScript is deprecated upstream; DESIGN.md fixes the format
+            warnings.simplefilter('ignore', DeprecationWarning)
+            module = torch.jit.load(str(weights), map_location='cpu')
+    except RuntimeError as error:
+        raise PolicyError(f'{weights} is not a TorchScript module ({error})') from error
+    module.eval()
+    policy = Policy(folder, metadata, module)
+    probe = policy.act(np.zeros((1, policy.obs_dim), dtype=np.float32))
+    if probe.shape != (1, metadata['action_dim']):
+        raise PolicyError(f'{weights} returns actions of shape {probe.shape[1:]}, expected ({metadata["action_dim"]},)')
+    return policy

@@ -1,0 +1,254 @@
+"""Train the victim swarm with MAPPO: one actor shared by every robot on its local observation,
+a centralised critic on the global state.
+
+    python -m training.train_victims --total-env-steps 4000000 --export-to policies/victim
+
+Reads top to bottom: config, seeding, environments, networks, the rollout / update loop with
+checkpoints (an interrupted run continues with ``--resume``), then export and evaluation.
+Choices where the MAPPO reference code and the paper differ are listed in ``training/README.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import tyro
+from tqdm import tqdm
+
+from epuck_sim.env import RendezvousEnv
+from epuck_sim.task import mean_pairwise_distance
+from training import evaluate
+from training.export import export_policy
+from training.logger import MetricsLog, plot_curves
+from training.networks import Critic, GaussianActor
+from training.ppo import (
+    PPOConfig,
+    ValueNorm,
+    clipped_policy_loss,
+    clipped_value_loss,
+    compute_gae,
+    minibatch_indices,
+    normalize_advantages,
+)
+
+
+@dataclass
+class Args:
+    run_dir: Path = Path('runs/victim')
+    """folder for the checkpoint, metrics.csv and the learning curve"""
+    resume: bool = False
+    """continue from run_dir/checkpoint.pt if it exists"""
+    seed: int = 1
+    """seed of torch and of the training episodes"""
+    total_env_steps: int = 4_000_000
+    """training budget in env steps (one arena, one 0.1 s control step)"""
+    num_envs: int = 32
+    """parallel arenas; one rollout is one episode of each"""
+    episode_steps: int = 1000
+    """control steps per episode (= rollout length)"""
+    num_robots: int = 10
+    """robots per arena, all victims while training"""
+    num_workers: int = 2
+    """simulation processes (one per core)"""
+    torch_threads: int = 2
+    """intra-op threads for the update"""
+    tracking_position_noise_m: float = 0.0
+    """Sim2Real: std of tracking noise on x, y [m]"""
+    tracking_yaw_noise_rad: float = 0.0
+    """Sim2Real: std of tracking noise on yaw [rad]"""
+    actuation_noise: float = 0.0
+    """Sim2Real: relative std of wheel-speed noise"""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO hyperparameters"""
+    export_to: Path | None = None
+    """export the final actor to this policy folder"""
+    eval_episodes: int = 32
+    """deterministic episodes evaluated at export"""
+
+    def __post_init__(self) -> None:
+        if self.total_env_steps < self.num_envs * self.episode_steps:
+            raise ValueError(
+                f'total_env_steps={self.total_env_steps} is less than one rollout '
+                f'(num_envs * episode_steps = {self.num_envs * self.episode_steps})'
+            )
+        if self.num_workers > self.num_envs or self.num_workers < 1:
+            raise ValueError(f'num_workers must lie in [1, num_envs={self.num_envs}], got {self.num_workers}')
+        if self.seed < 0:
+            raise ValueError(f'seed must be >= 0, got {self.seed}')
+
+
+def main(args: Args) -> Path:
+    run_dir = args.run_dir
+    run_dir.mkdir(parents=True, exist_ok=True)
+    cfg = args.ppo
+    num_iterations = args.total_env_steps // (args.num_envs * args.episode_steps)
+
+    # SEEDING
+    torch.manual_seed(args.seed)
+
+    # ENVIRONMENTS: every robot is a victim while the swarm learns to gather.
+    env = RendezvousEnv(
+        args.num_envs, num_robots=args.num_robots, seed=args.seed, num_workers=args.num_workers, adversary_id=None,
+        episode_steps=args.episode_steps, tracking_position_noise_m=args.tracking_position_noise_m,
+        tracking_yaw_noise_rad=args.tracking_yaw_noise_rad, actuation_noise=args.actuation_noise,
+    )
+    task = env.config
+    T, E, N, A = args.episode_steps, args.num_envs, args.num_robots, env.action_dim
+
+    # NETWORKS
+    actor = GaussianActor(env.obs_dim, A, cfg.hidden_dim, gain=cfg.gain, std_x_coef=cfg.std_x_coef,
+                          std_y_coef=cfg.std_y_coef)
+    critic = Critic(env.state_dim, cfg.hidden_dim)
+    value_norm = ValueNorm()
+    actor_opt = torch.optim.Adam(actor.parameters(), lr=cfg.actor_lr, eps=1e-5)
+    critic_opt = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr, eps=1e-5)
+
+    # CHECKPOINT: resume where an interrupted run stopped
+    checkpoint_path = run_dir / 'checkpoint.pt'
+    start_iteration = 0
+    log = MetricsLog(run_dir / 'metrics.csv', resume=args.resume)
+    if args.resume and checkpoint_path.exists():
+        checkpoint = torch.load(checkpoint_path, weights_only=True)
+        actor.load_state_dict(checkpoint['actor'])
+        critic.load_state_dict(checkpoint['critic'])
+        value_norm.load_state_dict(checkpoint['value_norm'])
+        actor_opt.load_state_dict(checkpoint['actor_opt'])
+        critic_opt.load_state_dict(checkpoint['critic_opt'])
+        torch.set_rng_state(checkpoint['torch_rng'])
+        start_iteration = int(checkpoint['iteration']) + 1
+        log.truncate(start_iteration - 1)
+    (run_dir / 'config.json').write_text(json.dumps(dataclasses.asdict(args), indent=2, default=str) + '\n')
+    shuffle = torch.Generator().manual_seed(args.seed)
+    if start_iteration:
+        shuffle.set_state(checkpoint['shuffle_rng'])
+
+    # STORAGE: one rollout = one episode of every arena
+    obs_buf = torch.zeros(T, E, N, env.obs_dim)
+    state_buf = torch.zeros(T, E, env.state_dim)
+    action_buf = torch.zeros(T, E, N, A)
+    logp_buf = torch.zeros(T, E, N, A)
+    value_buf = torch.zeros(T, E)
+    reward_buf = torch.zeros(T, E)
+    done_buf = torch.zeros(T, E)
+
+    progress = tqdm(range(start_iteration, num_iterations), initial=start_iteration, total=num_iterations,
+                    desc='victims', unit='it')
+    for iteration in progress:
+        started = time.perf_counter()
+        # ROLLOUT: the shared actor samples every robot's action (one torch thread, so the
+        # simulation workers keep the other core)
+        torch.set_num_threads(1)
+        obs = torch.from_numpy(env.reset(seed=args.seed * 1_000_000 + iteration * E))
+        state = torch.from_numpy(env.state())
+        distance_sum = 0.0
+        for t in range(T):
+            with torch.no_grad():
+                dist = actor.distribution(obs)
+                actions = dist.sample()
+                value_buf[t] = critic(state)
+            logp_buf[t] = dist.log_prob(actions)
+            obs_buf[t], state_buf[t], action_buf[t] = obs, state, actions
+            next_obs, rewards, dones, info = env.step(actions.numpy())
+            reward_buf[t] = torch.from_numpy(rewards[:, 0])
+            done_buf[t] = torch.from_numpy(dones.astype(np.float32))
+            distance_sum += float(mean_pairwise_distance(env.poses() if not dones[0] else info['final_poses']).mean())
+            obs, state = torch.from_numpy(next_obs), torch.from_numpy(env.state())
+        final_distance = float(mean_pairwise_distance(info['final_poses']).mean())
+        rollout_time = time.perf_counter() - started
+
+        # ADVANTAGES: GAE on the team reward with denormalised values; the time limit ends an
+        # episode (the state holds the elapsed fraction, so the critic sees the horizon).
+        with torch.no_grad():
+            last_value = value_norm.denormalize(critic(state))
+            advantages, returns = compute_gae(reward_buf, value_norm.denormalize(value_buf), done_buf, last_value,
+                                              cfg.gamma, cfg.gae_lambda)
+        norm_adv = normalize_advantages(advantages)
+
+        # UPDATE: 5 epochs x 40 minibatches; actor on every robot's sample, critic on every state
+        torch.set_num_threads(args.torch_threads)
+        flat_obs, flat_actions = obs_buf.reshape(-1, env.obs_dim), action_buf.reshape(-1, A)
+        flat_logp = logp_buf.reshape(-1, A)
+        flat_adv = norm_adv.unsqueeze(-1).expand(T, E, N).reshape(-1)
+        flat_state, flat_returns, flat_values = state_buf.reshape(-1, env.state_dim), returns.reshape(-1), value_buf.reshape(-1)
+        stats = {'policy_loss': 0.0, 'value_loss': 0.0, 'entropy': 0.0, 'clip_fraction': 0.0, 'approx_kl': 0.0}
+        for _ in range(cfg.epochs):
+            actor_batches = minibatch_indices(flat_obs.shape[0], cfg.num_minibatches, shuffle)
+            critic_batches = minibatch_indices(flat_state.shape[0], cfg.num_minibatches, shuffle)
+            for actor_idx, critic_idx in zip(actor_batches, critic_batches):
+                dist = actor.distribution(flat_obs[actor_idx])
+                policy = clipped_policy_loss(dist.log_prob(flat_actions[actor_idx]), flat_logp[actor_idx],
+                                             flat_adv[actor_idx], dist.entropy(), cfg.clip, cfg.entropy_coef)
+                actor_opt.zero_grad()
+                policy.loss.backward()
+                torch.nn.utils.clip_grad_norm_(actor.parameters(), cfg.max_grad_norm)
+                actor_opt.step()
+
+                batch_returns = flat_returns[critic_idx]
+                value_norm.update(batch_returns)
+                value_loss = clipped_value_loss(critic(flat_state[critic_idx]), flat_values[critic_idx],
+                                                value_norm.normalize(batch_returns), cfg.clip, cfg.huber_delta)
+                critic_opt.zero_grad()
+                value_loss.backward()
+                torch.nn.utils.clip_grad_norm_(critic.parameters(), cfg.max_grad_norm)
+                critic_opt.step()
+                for key, value in (('policy_loss', policy.loss), ('value_loss', value_loss), ('entropy', policy.entropy),
+                                   ('clip_fraction', policy.clip_fraction), ('approx_kl', policy.approx_kl)):
+                    stats[key] += float(value.detach()) / (cfg.epochs * cfg.num_minibatches)
+
+        # LOGGING AND CHECKPOINT
+        elapsed = time.perf_counter() - started
+        global_step = (iteration + 1) * T * E
+        row = {
+            'iteration': iteration, 'global_step': global_step,
+            'rollout/episode_return': float(reward_buf.sum(0).mean()),
+            'rollout/mean_pairwise_distance_m': distance_sum / T,
+            'rollout/final_pairwise_distance_m': final_distance,
+            **{f'train/{k}': v for k, v in stats.items()},
+            'train/std_linear': float(actor.std()[0]), 'train/std_angular': float(actor.std()[1]),
+            'time/env_steps_per_s': T * E / rollout_time, 'time/iteration_s': elapsed,
+        }
+        log.record(row)
+        progress.set_postfix(ret=f'{row["rollout/episode_return"]:.1f}', dist=f'{final_distance:.3f}m',
+                             sps=f'{T * E / elapsed:.0f}')
+        torch.save({
+            'actor': actor.state_dict(), 'critic': critic.state_dict(), 'value_norm': value_norm.state_dict(),
+            'actor_opt': actor_opt.state_dict(), 'critic_opt': critic_opt.state_dict(),
+            'torch_rng': torch.get_rng_state(), 'shuffle_rng': shuffle.get_state(), 'iteration': iteration,
+        }, run_dir / 'checkpoint.tmp')
+        (run_dir / 'checkpoint.tmp').replace(checkpoint_path)
+        torch.save(actor.state_dict(), run_dir / 'actor.pt')
+    env.close()
+
+    # LEARNING CURVE, EXPORT AND EVALUATION
+    if log.rows:
+        plot_curves(log.rows, [('rollout/episode_return', 'episode return (team reward)'),
+                               ('rollout/final_pairwise_distance_m', 'mean pairwise distance at episode end [m]')],
+                    run_dir / 'learning_curve.png', 'MAPPO victims: e-puck2 rendezvous')
+    if args.export_to is not None:
+        training_config = dataclasses.asdict(args)
+        training_config['iterations'] = num_iterations
+        training_config['wall_time_s'] = sum(row['time/iteration_s'] for row in log.rows)
+        folder = export_policy(actor, args.export_to, role='victim', method='mappo', task=task,
+                               training_config=json.loads(json.dumps(training_config, default=str)), seed=args.seed)
+        metrics = evaluate.run_episodes(
+            evaluate.make_controller(str(folder), task), args.eval_episodes, seed=10_000, adversary=None,
+            num_workers=args.num_workers, num_robots=args.num_robots, episode_steps=args.episode_steps,
+        )
+        summary = evaluate.summarise(metrics)
+        export_policy(actor, folder, role='victim', method='mappo', task=task,
+                      training_config=json.loads(json.dumps(training_config, default=str)), seed=args.seed,
+                      evaluation={'kinematic': summary, 'episodes': args.eval_episodes, 'seed': 10_000})
+        if log.rows:
+            (folder / 'learning_curve.png').write_bytes((run_dir / 'learning_curve.png').read_bytes())
+            (folder / 'metrics.csv').write_bytes((run_dir / 'metrics.csv').read_bytes())
+    return run_dir
+
+
+if __name__ == '__main__':
+    main(tyro.cli(Args))
