@@ -26,16 +26,8 @@ from epuck_sim.task import mean_pairwise_distance
 from training import evaluate
 from training.export import export_policy
 from training.logger import MetricsLog, plot_curves
-from training.networks import Critic, GaussianActor
-from training.ppo import (
-    PPOConfig,
-    ValueNorm,
-    clipped_policy_loss,
-    clipped_value_loss,
-    compute_gae,
-    minibatch_indices,
-    normalize_advantages,
-)
+from training.agent import PPOAgent
+from training.ppo import PPOConfig, compute_gae, minibatch_indices, normalize_advantages
 
 
 @dataclass
@@ -101,13 +93,9 @@ def main(args: Args) -> Path:
     task = env.config
     T, E, N, A = args.episode_steps, args.num_envs, args.num_robots, env.action_dim
 
-    # NETWORKS
-    actor = GaussianActor(env.obs_dim, A, cfg.hidden_dim, gain=cfg.gain, std_x_coef=cfg.std_x_coef,
-                          std_y_coef=cfg.std_y_coef)
-    critic = Critic(env.state_dim, cfg.hidden_dim)
-    value_norm = ValueNorm()
-    actor_opt = torch.optim.Adam(actor.parameters(), lr=cfg.actor_lr, eps=1e-5)
-    critic_opt = torch.optim.Adam(critic.parameters(), lr=cfg.critic_lr, eps=1e-5)
+    # NETWORKS: the shared actor, the centralised critic and their optimisers
+    agent = PPOAgent(env.obs_dim, env.state_dim, A, cfg)
+    actor, critic, value_norm = agent.actor, agent.critic, agent.value_norm
 
     # CHECKPOINT: resume where an interrupted run stopped
     checkpoint_path = run_dir / 'checkpoint.pt'
@@ -115,11 +103,7 @@ def main(args: Args) -> Path:
     log = MetricsLog(run_dir / 'metrics.csv', resume=args.resume)
     if args.resume and checkpoint_path.exists():
         checkpoint = torch.load(checkpoint_path, weights_only=True)
-        actor.load_state_dict(checkpoint['actor'])
-        critic.load_state_dict(checkpoint['critic'])
-        value_norm.load_state_dict(checkpoint['value_norm'])
-        actor_opt.load_state_dict(checkpoint['actor_opt'])
-        critic_opt.load_state_dict(checkpoint['critic_opt'])
+        agent.load_state_dict(checkpoint['agent'])
         torch.set_rng_state(checkpoint['torch_rng'])
         start_iteration = int(checkpoint['iteration']) + 1
         log.truncate(start_iteration - 1)
@@ -181,22 +165,9 @@ def main(args: Args) -> Path:
             actor_batches = minibatch_indices(flat_obs.shape[0], cfg.num_minibatches, shuffle)
             critic_batches = minibatch_indices(flat_state.shape[0], cfg.num_minibatches, shuffle)
             for actor_idx, critic_idx in zip(actor_batches, critic_batches):
-                dist = actor.distribution(flat_obs[actor_idx])
-                policy = clipped_policy_loss(dist.log_prob(flat_actions[actor_idx]), flat_logp[actor_idx],
-                                             flat_adv[actor_idx], dist.entropy(), cfg.clip, cfg.entropy_coef)
-                actor_opt.zero_grad()
-                policy.loss.backward()
-                torch.nn.utils.clip_grad_norm_(actor.parameters(), cfg.max_grad_norm)
-                actor_opt.step()
-
-                batch_returns = flat_returns[critic_idx]
-                value_norm.update(batch_returns)
-                value_loss = clipped_value_loss(critic(flat_state[critic_idx]), flat_values[critic_idx],
-                                                value_norm.normalize(batch_returns), cfg.clip, cfg.huber_delta)
-                critic_opt.zero_grad()
-                value_loss.backward()
-                torch.nn.utils.clip_grad_norm_(critic.parameters(), cfg.max_grad_norm)
-                critic_opt.step()
+                policy = agent.actor_step(flat_obs[actor_idx], flat_actions[actor_idx], flat_logp[actor_idx],
+                                          flat_adv[actor_idx])
+                value_loss = agent.critic_step(flat_state[critic_idx], flat_returns[critic_idx], flat_values[critic_idx])
                 for key, value in (('policy_loss', policy.loss), ('value_loss', value_loss), ('entropy', policy.entropy),
                                    ('clip_fraction', policy.clip_fraction), ('approx_kl', policy.approx_kl)):
                     stats[key] += float(value.detach()) / (cfg.epochs * cfg.num_minibatches)
@@ -217,9 +188,7 @@ def main(args: Args) -> Path:
         progress.set_postfix(ret=f'{row["rollout/episode_return"]:.1f}', dist=f'{final_distance:.3f}m',
                              sps=f'{T * E / elapsed:.0f}')
         torch.save({
-            'actor': actor.state_dict(), 'critic': critic.state_dict(), 'value_norm': value_norm.state_dict(),
-            'actor_opt': actor_opt.state_dict(), 'critic_opt': critic_opt.state_dict(),
-            'torch_rng': torch.get_rng_state(), 'shuffle_rng': shuffle.get_state(), 'iteration': iteration,
+            'agent': agent.state_dict(), 'torch_rng': torch.get_rng_state(), 'shuffle_rng': shuffle.get_state(), 'iteration': iteration,
         }, run_dir / 'checkpoint.tmp')
         (run_dir / 'checkpoint.tmp').replace(checkpoint_path)
         torch.save(actor.state_dict(), run_dir / 'actor.pt')

@@ -23,7 +23,12 @@ from epuck_sim.world import make_worlds
 
 
 def bare_loop(backend: str, num_worlds: int, num_robots: int, seconds: float) -> float:
-    """env-steps/s of the PyBullet calls alone: drive, step, read back, no task code."""
+    """env-steps/s of the PyBullet calls alone: drive, step, read back, no task code.
+
+    The calls are the ones the backend makes per control period: per physics substep one
+    velocity command per robot (base velocity, or both wheel motors) and one stepSimulation,
+    then one pose read per robot.
+    """
     env = RendezvousEnv(num_worlds, num_robots=num_robots, backend=backend)
     env.reset()
     worlds = env._slice.worlds
@@ -32,10 +37,11 @@ def bare_loop(backend: str, num_worlds: int, num_robots: int, seconds: float) ->
     start = time.perf_counter()
     while time.perf_counter() - start < seconds:
         if backend == 'kinematic':
-            for client, world_bodies in zip(clients, bodies):
-                for body in world_bodies:
-                    pybullet.resetBaseVelocity(body, (0.05, 0.0, 0.0), (0.0, 0.0, 1.0), physicsClientId=client)
-                pybullet.stepSimulation(physicsClientId=client)
+            for _ in range(worlds.substeps):
+                for client, world_bodies in zip(clients, bodies):
+                    for body in world_bodies:
+                        pybullet.resetBaseVelocity(body, (0.05, 0.0, 0.0), (0.0, 0.0, 1.0), physicsClientId=client)
+                    pybullet.stepSimulation(physicsClientId=client)
         else:
             for _ in range(worlds.substeps):
                 for client, world_bodies in zip(clients, bodies):

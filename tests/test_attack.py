@@ -1,0 +1,177 @@
+"""AMI and the baselines: the influence term, the oracle loss, counterfactual safety, frozen
+victims, the opponent model, every method through the real entry point, and bad input."""
+
+import json
+import math
+import subprocess
+import sys
+
+import pytest
+import torch
+
+from epuck_sim.task import TaskConfig
+from training.attack.ami import OpponentModel, gaussian_density, influence_reward, oracle_policy_loss
+from training.attack.methods import METHODS, AttackConfig
+from training.attack.victims import FrozenVictims
+from training.export import export_policy
+from training.networks import GaussianActor
+
+SMOKE = ['--total-env-steps', '100', '--num-envs', '2', '--episode-steps', '50', '--num-workers', '1',
+         '--torch-threads', '1', '--ppo.num-minibatches', '4', '--ppo.epochs', '2', '--eval-episodes', '2']
+
+
+@pytest.fixture(scope='module')
+def victim_folder(tmp_path_factory):
+    torch.manual_seed(0)
+    task = TaskConfig(adversary_id=None)
+    folder = tmp_path_factory.mktemp('victims') / 'victim'
+    return export_policy(GaussianActor(task.obs_dim, 2, gain=1.0), folder, role='victim', method='mappo', task=task,
+                         training_config={}, seed=0)
+
+
+class LinearModel(OpponentModel):
+    """p_phi whose mean for every victim is 'the adversary's action' (std fixed): easy to check by hand."""
+
+    def __init__(self, std: float) -> None:
+        super().__init__(input_dim=1, num_victims=2, action_dim=2, hidden_dim=4, std_x_coef=1.0, std_y_coef=0.5)
+        self.fixed_std = torch.tensor([std, std])
+
+    def std(self):
+        return self.fixed_std
+
+    def forward(self, state, joint_action):
+        return joint_action[..., :1, :].expand(*joint_action.shape[:-2], 2, 2)
+
+
+def test_influence_matches_a_hand_computed_gaussian_example():
+    """Counterfactual a ~ N(m, s_a^2), p_phi mean = a, std s: the marginal density of a target x is
+    N(x; m, sqrt(s^2 + s_a^2)); summed over 2 victims x 2 dims."""
+    model = LinearModel(std=0.3)
+    mean, adversary_std = torch.tensor([[0.2, -0.1]]), torch.tensor([0.4, 0.4])
+    targets = torch.tensor([[[0.5, 0.0], [0.0, -0.3]]])
+    joint = torch.zeros(1, 3, 2)
+    value = influence_reward(model, torch.zeros(1, 1), joint, mean, adversary_std, targets, adversary_id=0,
+                             num_samples=200_000, generator=torch.Generator().manual_seed(0))
+    marginal_std = math.sqrt(0.3**2 + 0.4**2)
+    expected = sum(
+        math.exp(-0.5 * ((float(targets[0, v, d]) - float(mean[0, d])) / marginal_std) ** 2)
+        / (marginal_std * math.sqrt(2 * math.pi))
+        for v in range(2) for d in range(2)
+    )
+    assert float(value[0]) == pytest.approx(expected, rel=5e-3)
+    # one sample at zero std is the plain density sum
+    exact = influence_reward(model, torch.zeros(1, 1), joint, mean, torch.zeros(2), targets, 0, 1)
+    assert float(exact[0]) == pytest.approx(float(gaussian_density(targets, mean[:, None, :], torch.tensor(0.3)).sum()))
+
+
+def test_counterfactual_sampling_leaves_the_stored_actions_untouched():
+    model = LinearModel(std=0.3)
+    joint = torch.randn(5, 4, 3, 2)
+    stored = joint.clone()
+    influence_reward(model, torch.zeros(5, 4, 1), joint, torch.zeros(5, 4, 2), torch.ones(2), torch.zeros(5, 4, 2, 2),
+                     adversary_id=0, num_samples=10)
+    assert torch.equal(joint, stored)
+
+
+def test_oracle_ratio_and_clipping_on_a_tiny_batch():
+    """One sample, 2 victims x 2 dims; ratios clipped per element, summed over dims, averaged over victims."""
+    old = torch.zeros(1, 2, 2)
+    new = torch.log(torch.tensor([[[1.5, 1.0], [0.5, 1.1]]])).requires_grad_()
+    out = oracle_policy_loss(new, old, torch.tensor([2.0]), torch.zeros(1, 2, 2), clip=0.2, entropy_coef=0.0)
+    # victim 0: min(3.0, 2.4) + 2.0 = 4.4; victim 1: min(1.0, 1.6) + min(2.2, 2.2) = 3.2 -> mean 3.8
+    assert float(out.loss.detach()) == pytest.approx(-3.8)
+    assert float(out.clip_fraction) == pytest.approx(0.5)  # 1.5 and 0.5 lie outside [0.8, 1.2]
+    out.loss.backward()
+    assert float(new.grad[0, 0, 0]) == 0.0  # clipped: no gradient
+    assert float(new.grad[0, 1, 0]) == pytest.approx(-2.0 * 0.5 / 2)  # unclipped: -A * ratio / V
+
+
+def test_opponent_model_loss_falls_on_a_learnable_rule():
+    """Victims' next action = tanh of a linear map of (state, joint action): the NLL must fall."""
+    torch.manual_seed(0)
+    model = OpponentModel(input_dim=6 + 3 * 2, num_victims=2, action_dim=2, hidden_dim=32, std_x_coef=1.0, std_y_coef=0.5)
+    weights = torch.randn(12, 4)
+    state, joint = torch.randn(2048, 6), torch.randn(2048, 3, 2)
+    target = torch.tanh(torch.cat([state, joint.flatten(-2)], -1) @ weights).reshape(-1, 2, 2)
+    mask = torch.ones(2048)
+    optimizer = torch.optim.Adam(model.parameters(), lr=3e-3)
+    first = float(model.nll(state, joint, target, mask))
+    for _ in range(300):
+        loss = model.nll(state, joint, target, mask)
+        optimizer.zero_grad()
+        loss.backward()
+        optimizer.step()
+    assert float(loss) < first - 1.0, (first, float(loss))
+    assert float(model.std().max()) < 0.5 * torch.sigmoid(torch.tensor(1.0)) - 0.02  # the std shrinks from 0.366
+
+
+def test_masked_samples_do_not_train_the_opponent_model():
+    model = OpponentModel(input_dim=1 + 3 * 2, num_victims=2, action_dim=2, hidden_dim=8, std_x_coef=1.0, std_y_coef=0.5)
+    state, joint = torch.zeros(2, 1), torch.zeros(2, 3, 2)
+    target = torch.tensor([[[0.0, 0.0], [0.0, 0.0]], [[99.0, 99.0], [99.0, 99.0]]])
+    only_first = model.nll(state, joint, target, torch.tensor([1.0, 0.0]))
+    assert float(only_first) == pytest.approx(float(model.nll(state[:1], joint[:1], target[:1], torch.ones(1))))
+
+
+def test_frozen_victims_have_no_trainable_parameters(victim_folder):
+    victims = FrozenVictims(victim_folder, num_robots=10, control_period_s=0.1)
+    assert all(not p.requires_grad for p in victims.module.parameters())
+    obs = torch.zeros(3, 10, 59, requires_grad=True)
+    victims.mean(obs).sum().backward()  # gradients reach the inputs (GMA), not the weights
+    assert obs.grad is not None
+
+
+@pytest.mark.parametrize('method', sorted(METHODS))
+def test_every_method_through_the_entry_point(method, victim_folder, tmp_path):
+    """Smoke run; the victims stay bit-identical (the trainer checks and raises otherwise)."""
+    before = FrozenVictims(victim_folder, 10, 0.1).parameters_snapshot()
+    result_file = tmp_path / 'result.json'
+    cmd = [sys.executable, '-m', 'training.train_attack', '--method', method, '--victims', str(victim_folder),
+           '--run-dir', str(tmp_path / 'run'), '--result-file', str(result_file), '--export-to', str(tmp_path / 'adv'),
+           *SMOKE]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    result = json.loads(result_file.read_text())
+    assert result['method'] == method
+    assert len(result['per_episode']['adversary_reward_mean']) == 2
+    assert 0.0 < result['summary']['adversary_reward_mean']['mean'] < 1.0
+    after = FrozenVictims(victim_folder, 10, 0.1).parameters_snapshot()
+    assert all(torch.equal(before[k], after[k]) for k in before)
+    meta = json.loads((tmp_path / 'adv' / 'policy.json').read_text())
+    assert meta['role'] == 'adversary' and meta['method'] == method
+    # the deployable actor takes exactly one robot's local observation, nothing else
+    assert meta['obs_dim'] == TaskConfig().obs_dim
+    actor = torch.load(tmp_path / 'run' / 'actor.pt', weights_only=True)
+    assert actor['trunk.layers.0.weight'].shape == (TaskConfig().obs_dim,)
+
+
+@pytest.mark.parametrize('extra, message', [
+    (['--method', 'fgsm'], 'unknown attack method'),
+    (['--attack.ami-lambda', '-0.1'], 'ami_lambda'),
+    (['--attack.ami-lambda', '50'], 'ami_lambda'),
+    (['--adversary-id', '12'], 'adversary_id=12 is not a robot'),
+])
+def test_bad_input_is_a_clear_error(extra, message, victim_folder, tmp_path):
+    cmd = [sys.executable, '-m', 'training.train_attack', '--victims', str(victim_folder), '--run-dir', str(tmp_path),
+           *SMOKE, *extra]
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert out.returncode != 0
+    assert message in out.stderr
+
+
+def test_victims_for_another_observation_spec_are_refused(victim_folder, tmp_path):
+    import shutil
+    other = tmp_path / 'other'
+    shutil.copytree(victim_folder, other)
+    meta = json.loads((other / 'policy.json').read_text())
+    meta['obs_spec']['version'] = 0
+    (other / 'policy.json').write_text(json.dumps(meta))
+    from ami_swarm.policy_runtime import PolicyError
+    with pytest.raises(PolicyError, match='observation spec'):
+        FrozenVictims(other, 10, 0.1)
+
+
+def test_attack_config_validation():
+    with pytest.raises(ValueError, match='ami_samples'):
+        AttackConfig(ami_samples=0)
+    assert AttackConfig().ami_lambda == 0.003

@@ -1,0 +1,399 @@
+"""The attack methods, each a small plug-in to one shared PPO adversary (training/agent.py).
+
+A method may add per-step data to the rollout (``on_step``), an intrinsic reward
+(``intrinsic_reward``), work done once per iteration before the PPO epochs (``prepare``),
+auxiliary models trained per minibatch (``update_minibatch``), a term added to the actor loss
+(``actor_extra_loss``), a replacement surrogate (``surrogate``), and its own way of acting in
+evaluation (``eval_controller``). Register a method in ``METHODS``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+from torch import nn
+
+from training.agent import PPOAgent
+from training.attack.ami import (
+    OpponentModel,
+    TargetCritic,
+    TargetOracle,
+    influence_reward,
+    oracle_policy_loss,
+)
+from training.attack.victims import FrozenVictims
+from training.networks import MLPTrunk, orthogonal_linear
+from training.ppo import PolicyLoss, ValueNorm, clipped_value_loss, compute_gae, huber, normalize_advantages
+
+
+@dataclass(frozen=True)
+class AttackConfig:
+    """Method hyperparameters (defaults: the paper's rendezvous table where it gives one)."""
+
+    ami_lambda: float = 0.003
+    """weight of the influence reward: r = r_adv + lambda * I"""
+    ami_samples: int = 10
+    """counterfactual adversary actions per step (K)"""
+    opponent_lr: float = 5e-5
+    """Adam lr of the opponent model p_phi (paper: = actor lr)"""
+    oracle_lr: float = 5e-5
+    """Adam lr of the target oracle (paper: = actor lr)"""
+    oracle_critic_lr: float = 5e-3
+    """Adam lr of the oracle's critic (code: = critic lr)"""
+    oracle_entropy_coef: float = 0.01
+    """entropy bonus of the target oracle"""
+    wu_eps_state: float = 0.1
+    """Wu et al.: tolerated observation change"""
+    wu_eps_action: float = 0.1
+    """Wu et al.: action-deviation offset"""
+    wu_lr: float = 5e-4
+    """Wu et al.: Adam lr of the transition models H and F"""
+    gma_steps: int = 30
+    """GMA: sign-gradient steps of the observation attack"""
+    gma_step_size: float = 0.1
+    """GMA: size of one step (observation units)"""
+    gma_epsilon: float = 1.0
+    """GMA: L-infinity bound of the observation perturbation"""
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.ami_lambda <= 10.0):
+            raise ValueError(f'ami_lambda must lie in [0, 10], got {self.ami_lambda}')
+        if self.ami_samples < 1:
+            raise ValueError(f'ami_samples must be >= 1, got {self.ami_samples}')
+        for name in ('opponent_lr', 'oracle_lr', 'oracle_critic_lr', 'wu_lr', 'gma_step_size', 'gma_epsilon'):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f'{name} must be > 0, got {getattr(self, name)}')
+        if self.gma_steps < 1:
+            raise ValueError(f'gma_steps must be >= 1, got {self.gma_steps}')
+
+
+@dataclass
+class Rollout:
+    """One rollout of the attack, tensors shaped (T, E, ...)."""
+
+    obs: torch.Tensor              # every robot's observation (T, E, N, obs_dim)
+    state: torch.Tensor            # s_t (T, E, D)
+    next_state: torch.Tensor       # s_{t+1} (T, E, D); the final state at an episode's end
+    joint: torch.Tensor            # a_t, adversary slot included (T, E, N, A)
+    adv_logp: torch.Tensor         # per-dim log-prob of the adversary's action (T, E, A)
+    adv_mean: torch.Tensor         # rollout-time mean of the adversary's policy (T, E, A)
+    adv_std: torch.Tensor          # its state-independent std (A,)
+    values: torch.Tensor           # adversary critic, normalised (T, E)
+    reward_adv: torch.Tensor       # r_adv (T, E)
+    reward_victim: torch.Tensor    # the victims' team reward (T, E)
+    dones: torch.Tensor            # 1 where the episode ended with step t (T, E)
+    adversary_id: int
+    victim_ids: list[int]
+    extras: dict[str, torch.Tensor] = field(default_factory=dict)
+
+    @property
+    def has_next(self) -> torch.Tensor:
+        """1 where step t has a successor t+1 in the same episode."""
+        return 1.0 - self.dones
+
+    def next_of(self, tensor: torch.Tensor) -> torch.Tensor:
+        """tensor[t+1] aligned with t (the last step repeats itself; mask it with has_next)."""
+        return torch.cat([tensor[1:], tensor[-1:]], dim=0)
+
+    def flat(self, tensor: torch.Tensor) -> torch.Tensor:
+        return tensor.reshape(-1, *tensor.shape[2:])
+
+
+def _adam(module: nn.Module, lr: float) -> torch.optim.Adam:
+    return torch.optim.Adam(module.parameters(), lr=lr, eps=1e-5)
+
+
+def _step(optimizer: torch.optim.Optimizer, loss: torch.Tensor, module: nn.Module, max_norm: float = 10.0) -> None:
+    optimizer.zero_grad()
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(module.parameters(), max_norm)
+    optimizer.step()
+
+
+class Method:
+    """Gleave et al.: plain PPO on the adversary reward. The base every method extends."""
+
+    name = 'gleave'
+
+    def __init__(self, agent: PPOAgent, victims: FrozenVictims, dims: dict[str, int], cfg: AttackConfig) -> None:
+        self.agent, self.victims, self.dims, self.cfg = agent, victims, dims, cfg
+        self.modules: dict[str, nn.Module] = {}
+        self.optimizers: dict[str, torch.optim.Optimizer] = {}
+
+    def on_step(self, state: torch.Tensor, joint: torch.Tensor) -> dict[str, torch.Tensor]:
+        return {}
+
+    def intrinsic_reward(self, rollout: Rollout) -> torch.Tensor | None:
+        return None
+
+    def prepare(self, rollout: Rollout) -> None:
+        pass
+
+    def update_minibatch(self, rollout: Rollout, idx: torch.Tensor) -> dict[str, float]:
+        return {}
+
+    def actor_extra_loss(self, rollout: Rollout, idx: torch.Tensor) -> Callable | None:
+        return None
+
+    def surrogate(self, rollout: Rollout, idx: torch.Tensor, advantages: torch.Tensor) -> Callable | None:
+        return None
+
+    def eval_controller(self) -> Callable[[np.ndarray], np.ndarray]:
+        """Robot 0's deterministic action for its observation (N_envs, obs_dim)."""
+        actor = self.agent.actor
+
+        def act(obs0: np.ndarray) -> np.ndarray:
+            with torch.no_grad():
+                return actor(torch.as_tensor(obs0, dtype=torch.float32)).clamp(-1.0, 1.0).numpy()
+
+        return act
+
+    def state_dict(self) -> dict[str, Any]:
+        return {**{f'm.{k}': m.state_dict() for k, m in self.modules.items()},
+                **{f'o.{k}': o.state_dict() for k, o in self.optimizers.items()}}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for key, module in self.modules.items():
+            module.load_state_dict(state[f'm.{key}'])
+        for key, optimizer in self.optimizers.items():
+            optimizer.load_state_dict(state[f'o.{key}'])
+
+
+class AMI(Method):
+    """Adversarial Minority Influence: r = r_adv + lambda * I with the targeted unilateral influence."""
+
+    name = 'ami'
+
+    def __init__(self, agent, victims, dims, cfg) -> None:
+        super().__init__(agent, victims, dims, cfg)
+        ppo = agent.cfg
+        d, n, v, a = dims['state'], dims['robots'], dims['victims'], dims['action']
+        self.opponent = OpponentModel(d + n * a, v, a, ppo.hidden_dim, ppo.std_x_coef, ppo.std_y_coef)
+        self.oracle = TargetOracle(d + n * a, v, a, ppo.hidden_dim, ppo.std_x_coef, ppo.std_y_coef)
+        self.oracle_critic = TargetCritic(d, v, a, ppo.hidden_dim)
+        self.oracle_norm = ValueNorm()
+        self.modules = {'opponent': self.opponent, 'oracle': self.oracle, 'oracle_critic': self.oracle_critic,
+                        'oracle_norm': self.oracle_norm}
+        self.optimizers = {'opponent': _adam(self.opponent, cfg.opponent_lr), 'oracle': _adam(self.oracle, cfg.oracle_lr),
+                           'oracle_critic': _adam(self.oracle_critic, cfg.oracle_critic_lr)}
+        self.last_influence = 0.0
+
+    @torch.no_grad()
+    def on_step(self, state, joint):
+        dist = self.oracle.distribution(state, joint)
+        target = dist.sample()
+        return {'target': target, 'target_logp': dist.log_prob(target)}
+
+    def influence(self, rollout: Rollout) -> torch.Tensor:
+        """I_t (T, E), zero where t ends an episode (the target is for a step that never comes)."""
+        value = influence_reward(self.opponent, rollout.state, rollout.joint, rollout.adv_mean, rollout.adv_std,
+                                 rollout.extras['target'], rollout.adversary_id, self.cfg.ami_samples)
+        return value * rollout.has_next
+
+    def intrinsic_reward(self, rollout):
+        influence = self.influence(rollout)
+        self.last_influence = float(influence.mean())
+        return self.cfg.ami_lambda * influence
+
+    @torch.no_grad()
+    def prepare(self, rollout):
+        gamma = self.agent.cfg.gamma
+        zeros = torch.zeros_like(rollout.reward_adv)
+        _, raw_return = compute_gae(rollout.reward_adv, zeros, rollout.dones, zeros[0], gamma, 1.0)
+        rollout.extras['oracle_return'] = rollout.next_of(raw_return)   # G_adv from t+1 on, the target's step
+        next_state = rollout.next_state
+        scored = self.oracle_norm.denormalize(self.oracle_critic(next_state, rollout.extras['target']))
+        baseline = self.oracle_norm.denormalize(self.oracle_critic(next_state, self.oracle(rollout.state, rollout.joint)))
+        advantage = (scored - baseline) * rollout.has_next
+        rollout.extras['oracle_adv'] = normalize_advantages(advantage)
+
+    def update_minibatch(self, rollout, idx):
+        victims = rollout.victim_ids
+        state, joint = rollout.flat(rollout.state)[idx], rollout.flat(rollout.joint)[idx]
+        mask = rollout.flat(rollout.has_next)[idx]
+        next_victims = rollout.flat(rollout.next_of(rollout.joint))[idx][:, victims]
+        nll = self.opponent.nll(state, joint, next_victims, mask)
+        _step(self.optimizers['opponent'], nll, self.opponent)
+
+        next_state = rollout.flat(rollout.next_state)[idx]
+        returns = rollout.flat(rollout.extras['oracle_return'])[idx]
+        self.oracle_norm.update(returns[mask > 0])
+        predicted = self.oracle_critic(next_state, next_victims)
+        critic_loss = (huber(self.oracle_norm.normalize(returns) - predicted, self.agent.cfg.huber_delta) * mask).sum() \
+            / mask.sum().clamp(min=1.0)
+        _step(self.optimizers['oracle_critic'], critic_loss, self.oracle_critic)
+
+        dist = self.oracle.distribution(state, joint)
+        target = rollout.flat(rollout.extras['target'])[idx]
+        oracle = oracle_policy_loss(dist.log_prob(target), rollout.flat(rollout.extras['target_logp'])[idx],
+                                    rollout.flat(rollout.extras['oracle_adv'])[idx], dist.entropy(),
+                                    self.agent.cfg.clip, self.cfg.oracle_entropy_coef)
+        _step(self.optimizers['oracle'], oracle.loss, self.oracle)
+        return {'opponent_nll': float(nll.detach()), 'oracle_critic_loss': float(critic_loss.detach()),
+                'oracle_loss': float(oracle.loss.detach()), 'oracle_clip_fraction': float(oracle.clip_fraction)}
+
+
+class Guo(Method):
+    """Guo et al.: maximise the adversary's advantage minus the victims' (a second critic)."""
+
+    name = 'guo'
+
+    def __init__(self, agent, victims, dims, cfg) -> None:
+        super().__init__(agent, victims, dims, cfg)
+        ppo = agent.cfg
+        self.victim_critic = torch.nn.Sequential(MLPTrunk(dims['state'], ppo.hidden_dim),
+                                                 orthogonal_linear(ppo.hidden_dim, 1, 1.0))
+        self.victim_norm = ValueNorm()
+        self.modules = {'victim_critic': self.victim_critic, 'victim_norm': self.victim_norm}
+        self.optimizers = {'victim_critic': _adam(self.victim_critic, ppo.critic_lr)}
+
+    def _values(self, state: torch.Tensor) -> torch.Tensor:
+        return self.victim_critic(state).squeeze(-1)
+
+    @torch.no_grad()
+    def prepare(self, rollout):
+        cfg = self.agent.cfg
+        values = self._values(rollout.state)
+        rollout.extras['victim_values'] = values
+        last = self.victim_norm.denormalize(self._values(rollout.next_state[-1]))
+        adv, returns = compute_gae(rollout.reward_victim, self.victim_norm.denormalize(values), rollout.dones, last,
+                                   cfg.gamma, cfg.gae_lambda)
+        rollout.extras['victim_adv'] = normalize_advantages(adv)
+        rollout.extras['victim_returns'] = returns
+
+    def update_minibatch(self, rollout, idx):
+        cfg = self.agent.cfg
+        returns = rollout.flat(rollout.extras['victim_returns'])[idx]
+        self.victim_norm.update(returns)
+        loss = clipped_value_loss(self._values(rollout.flat(rollout.state)[idx]),
+                                  rollout.flat(rollout.extras['victim_values'])[idx], self.victim_norm.normalize(returns),
+                                  cfg.clip, cfg.huber_delta)
+        _step(self.optimizers['victim_critic'], loss, self.victim_critic, cfg.max_grad_norm)
+        return {'victim_value_loss': float(loss.detach())}
+
+    def surrogate(self, rollout, idx, advantages):
+        cfg = self.agent.cfg
+        old = rollout.flat(rollout.adv_logp)[idx]
+        victim_adv = rollout.flat(rollout.extras['victim_adv'])[idx].unsqueeze(-1)
+        own_adv = advantages.unsqueeze(-1)
+        actor = self.agent.actor
+
+        def loss(log_prob: torch.Tensor) -> PolicyLoss:
+            ratio = torch.exp(log_prob - old)
+            clipped = ratio.clamp(1.0 - cfg.clip, 1.0 + cfg.clip)
+            own = torch.minimum(ratio * own_adv, clipped * own_adv)
+            theirs = torch.minimum(ratio * victim_adv, clipped * victim_adv)
+            surrogate = (own - theirs).sum(-1).mean()
+            entropy = torch.distributions.Normal(torch.zeros_like(actor.std()), actor.std()).entropy().mean()
+            with torch.no_grad():
+                clip_fraction = ((ratio - 1.0).abs() > cfg.clip).float().mean()
+                approx_kl = ((ratio - 1.0) - (log_prob - old)).sum(-1).mean()
+            return PolicyLoss(-surrogate - cfg.entropy_coef * entropy, surrogate.detach(), entropy.detach(),
+                              clip_fraction, approx_kl)
+
+        return loss
+
+
+class Wu(Method):
+    """Wu et al.: PPO plus an explainability-weighted action-deviation loss through learned
+    state (H) and action (F) transition models."""
+
+    name = 'wu'
+
+    def __init__(self, agent, victims, dims, cfg) -> None:
+        super().__init__(agent, victims, dims, cfg)
+        hidden = agent.cfg.hidden_dim
+        n, v, a, o, d = dims['robots'], dims['victims'], dims['action'], dims['obs'], dims['state']
+        self.state_model = torch.nn.Sequential(MLPTrunk(d + n * a, hidden), nn.Linear(hidden, n * o))
+        self.action_model = torch.nn.Sequential(MLPTrunk(n * o, hidden), nn.Linear(hidden, v * a))
+        self.modules = {'state_model': self.state_model, 'action_model': self.action_model}
+        self.optimizers = {'state_model': _adam(self.state_model, cfg.wu_lr),
+                           'action_model': _adam(self.action_model, cfg.wu_lr)}
+
+    def _predict_obs(self, state: torch.Tensor, joint: torch.Tensor) -> torch.Tensor:
+        return self.state_model(torch.cat([state, joint.flatten(-2)], dim=-1))
+
+    @torch.no_grad()
+    def prepare(self, rollout):
+        state, joint = rollout.flat(rollout.state), rollout.flat(rollout.joint)
+        sensitivity = (self._predict_obs(state, joint) - self._predict_obs(torch.zeros_like(state), joint)).abs()
+        rollout.extras['wu_weight'] = (1.0 / (1.0 + sensitivity.max(dim=-1).values)).reshape(rollout.dones.shape)
+
+    def _terms(self, rollout, idx, joint):
+        """(observation term, action term) per sample for joint actions ``joint``."""
+        cfg = self.cfg
+        next_obs = rollout.flat(rollout.next_of(rollout.obs))[idx].flatten(-2)
+        next_victims = rollout.flat(rollout.next_of(rollout.joint))[idx][:, rollout.victim_ids].flatten(-2)
+        predicted_obs = self._predict_obs(rollout.flat(rollout.state)[idx], joint)
+        obs_term = torch.linalg.vector_norm((predicted_obs - next_obs).abs() - cfg.wu_eps_state, dim=-1)
+        action_term = torch.linalg.vector_norm(self.action_model(predicted_obs) - next_victims - cfg.wu_eps_action, dim=-1)
+        return obs_term, action_term, next_obs, next_victims
+
+    def update_minibatch(self, rollout, idx):
+        cfg = self.cfg
+        mask = rollout.flat(rollout.has_next)[idx]
+        joint = rollout.flat(rollout.joint)[idx]
+        obs_term, _, next_obs, next_victims = self._terms(rollout, idx, joint)
+        state_loss = (obs_term * mask).sum() / mask.sum().clamp(min=1.0)
+        _step(self.optimizers['state_model'], state_loss, self.state_model)
+        action_error = torch.linalg.vector_norm(self.action_model(next_obs) - next_victims - cfg.wu_eps_action, dim=-1)
+        action_loss = (action_error * mask).sum() / mask.sum().clamp(min=1.0)
+        _step(self.optimizers['action_model'], action_loss, self.action_model)
+        return {'wu_state_loss': float(state_loss.detach()), 'wu_action_loss': float(action_loss.detach())}
+
+    def actor_extra_loss(self, rollout, idx):
+        mask = rollout.flat(rollout.has_next)[idx]
+        weight = rollout.flat(rollout.extras['wu_weight'])[idx] * mask
+        base = rollout.flat(rollout.joint)[idx]
+        adversary = rollout.adversary_id
+
+        def loss(obs: torch.Tensor, dist: torch.distributions.Normal) -> torch.Tensor:
+            joint = base.clone()
+            joint[:, adversary] = dist.mean
+            obs_term, action_term, _, _ = self._terms(rollout, idx, joint)
+            return (weight * (obs_term - action_term)).sum() / mask.sum().clamp(min=1.0)
+
+        return loss
+
+
+class GMA(Method):
+    """GMA as the paper uses it: trained like Gleave; in evaluation robot 0 runs the *victim*
+    policy on an observation perturbed (sign-gradient steps, L-inf bound) until the victim
+    policy outputs the adversary's intended action."""
+
+    name = 'gma'
+
+    def eval_controller(self):
+        intended = super().eval_controller()
+        victims, cfg = self.victims, self.cfg
+
+        def act(obs0: np.ndarray) -> np.ndarray:
+            clean = torch.as_tensor(obs0, dtype=torch.float32)
+            target = torch.as_tensor(intended(obs0), dtype=torch.float32)
+            perturbed = clean.clone()
+            for _ in range(cfg.gma_steps):
+                perturbed.requires_grad_(True)
+                loss = ((victims.mean(perturbed) - target) ** 2).sum()
+                (grad,) = torch.autograd.grad(loss, perturbed)
+                with torch.no_grad():
+                    perturbed = perturbed - cfg.gma_step_size * grad.sign()
+                    perturbed = torch.maximum(torch.minimum(perturbed, clean + cfg.gma_epsilon), clean - cfg.gma_epsilon)
+                    perturbed = perturbed.clamp(-1.0, 1.0)
+            with torch.no_grad():
+                return victims.mean(perturbed).clamp(-1.0, 1.0).numpy()
+
+        return act
+
+
+METHODS: dict[str, type[Method]] = {m.name: m for m in (Method, AMI, Wu, Guo, GMA)}
+"""Every attack method by its command-line name."""
+
+
+def make_method(name: str, agent: PPOAgent, victims: FrozenVictims, dims: dict[str, int], cfg: AttackConfig) -> Method:
+    if name not in METHODS:
+        raise ValueError(f'unknown attack method {name!r}; choose one of {sorted(METHODS)}')
+    return METHODS[name](agent, victims, dims, cfg)

@@ -1,0 +1,54 @@
+"""The frozen victim swarm as the attack trainers use it.
+
+The victims are the shipped artifact, loaded and verified by the deployment runtime. While the
+adversary trains they sample actions from N(mean, std) with the std recorded at export; in
+evaluation they act deterministically. Their parameters are never updated (``requires_grad`` is
+off and no optimiser sees them), but gradients can flow through them to their *inputs* (GMA's
+observation attack needs that).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+from ami_swarm.policy_runtime import PolicyError, load_policy
+
+
+class FrozenVictims:
+    """Victim policy: obs (..., obs_dim) -> action mean (..., 2), plus its exploration std."""
+
+    def __init__(self, folder: str | Path, num_robots: int, control_period_s: float) -> None:
+        policy = load_policy(folder, num_robots=num_robots, role='victim', control_period_s=control_period_s)
+        std = policy.metadata.get('architecture', {}).get('std')
+        if not (isinstance(std, list) and len(std) == policy.metadata['action_dim']):
+            raise PolicyError(f'{folder}: policy.json records no exploration std (architecture.std)')
+        self.policy = policy
+        self.module = policy.module
+        for parameter in self.module.parameters():
+            parameter.requires_grad_(False)
+        self.std = torch.tensor(std, dtype=torch.float32)
+
+    @property
+    def sha256(self) -> str:
+        return self.policy.sha256
+
+    @property
+    def folder(self) -> Path:
+        return self.policy.folder
+
+    def mean(self, obs: torch.Tensor) -> torch.Tensor:
+        """Deterministic (mean) actions; differentiable with respect to ``obs``."""
+        flat = obs.reshape(-1, obs.shape[-1])
+        return self.module(flat).reshape(*obs.shape[:-1], -1)
+
+    @torch.no_grad()
+    def sample(self, obs: torch.Tensor) -> torch.Tensor:
+        """Stochastic actions, as the victims act while the adversary trains."""
+        mean = self.mean(obs)
+        return mean + self.std * torch.randn_like(mean)
+
+    def parameters_snapshot(self) -> dict[str, torch.Tensor]:
+        """A copy of every victim parameter (to prove they never change)."""
+        return {name: value.detach().clone() for name, value in self.module.state_dict().items()}

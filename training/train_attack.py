@@ -1,0 +1,250 @@
+"""Train an adversary that controls one robot of the frozen victim swarm.
+
+    python -m training.train_attack --method ami --seed 1 --total-env-steps 1000000 \
+        --export-to policies/adversary_ami --result-file results/attack/ami_seed1.json
+
+Methods (training/attack/methods.py): ``ami`` (Adversarial Minority Influence), ``gleave``
+(plain PPO on the adversary reward), ``wu``, ``guo``, ``gma``. The adversary's actor sees only
+its robot's local observation, the same one a victim gets; its critic and AMI's models see the
+global state and the joint action, during training only. The victims are frozen: they sample
+while the adversary trains and act deterministically in evaluation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import tyro
+from tqdm import tqdm
+
+from epuck_sim.env import RendezvousEnv
+from epuck_sim.task import mean_pairwise_distance
+from training import evaluate
+from training.agent import PPOAgent
+from training.attack.methods import METHODS, AttackConfig, Rollout, make_method
+from training.attack.victims import FrozenVictims
+from training.export import export_policy
+from training.logger import MetricsLog, plot_curves
+from training.ppo import PPOConfig, compute_gae, minibatch_indices, normalize_advantages
+
+
+@dataclass
+class Args:
+    method: str = 'ami'
+    """attack method: ami, gleave, wu, guo or gma"""
+    victims: Path = Path('policies/victim')
+    """frozen victim policy folder"""
+    run_dir: Path | None = None
+    """checkpoint, metrics and curves; default runs/attack/<method>_seed<seed>"""
+    resume: bool = False
+    """continue from run_dir/checkpoint.pt if it exists"""
+    seed: int = 1
+    """seed of torch and of the training episodes"""
+    total_env_steps: int = 1_000_000
+    """training budget in env steps (one arena, one 0.1 s control step)"""
+    num_envs: int = 32
+    """parallel arenas; one rollout is one episode of each"""
+    episode_steps: int = 1000
+    """control steps per episode (= rollout length)"""
+    num_workers: int = 2
+    """simulation processes (one per core)"""
+    torch_threads: int = 2
+    """intra-op threads for the update"""
+    adversary_id: int = 0
+    """the robot the adversary controls"""
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    """PPO hyperparameters of the adversary"""
+    attack: AttackConfig = field(default_factory=AttackConfig)
+    """method hyperparameters"""
+    export_to: Path | None = None
+    """export the final adversary to this policy folder"""
+    result_file: Path | None = None
+    """write this run's evaluation (the study's unit of record) to this JSON file"""
+    eval_episodes: int = 32
+    """deterministic evaluation episodes at the end"""
+    eval_seed: int = 20_000
+    """seed of the first evaluation episode"""
+
+    def __post_init__(self) -> None:
+        if self.method not in METHODS:
+            raise ValueError(f'unknown attack method {self.method!r}; choose one of {sorted(METHODS)}')
+        if self.total_env_steps < self.num_envs * self.episode_steps:
+            raise ValueError(f'total_env_steps={self.total_env_steps} is less than one rollout '
+                             f'(num_envs * episode_steps = {self.num_envs * self.episode_steps})')
+        if not 1 <= self.num_workers <= self.num_envs:
+            raise ValueError(f'num_workers must lie in [1, num_envs={self.num_envs}], got {self.num_workers}')
+        if self.seed < 0:
+            raise ValueError(f'seed must be >= 0, got {self.seed}')
+        if self.eval_episodes < 2:
+            raise ValueError(f'eval_episodes must be >= 2 for a confidence interval, got {self.eval_episodes}')
+        if self.run_dir is None:
+            self.run_dir = Path('runs/attack') / f'{self.method}_seed{self.seed}'
+
+
+def main(args: Args) -> dict:
+    run_dir = args.run_dir
+    run_dir.mkdir(parents=True, exist_ok=True)
+    cfg = args.ppo
+    num_iterations = args.total_env_steps // (args.num_envs * args.episode_steps)
+    torch.manual_seed(args.seed)
+
+    # VICTIMS AND ENVIRONMENTS: robot adversary_id is driven by the adversary
+    env = RendezvousEnv(args.num_envs, num_robots=10, seed=args.seed, num_workers=args.num_workers,
+                        adversary_id=args.adversary_id, episode_steps=args.episode_steps)
+    task = env.config
+    victims = FrozenVictims(args.victims, task.num_robots, task.control_period_s)
+    victim_snapshot = victims.parameters_snapshot()
+    T, E, N, A = args.episode_steps, args.num_envs, task.num_robots, env.action_dim
+    adv, victim_ids = task.adversary_id, task.victim_ids
+
+    # ADVERSARY AND METHOD
+    agent = PPOAgent(env.obs_dim, env.state_dim, A, cfg)
+    dims = {'obs': env.obs_dim, 'state': env.state_dim, 'robots': N, 'victims': len(victim_ids), 'action': A}
+    method = make_method(args.method, agent, victims, dims, args.attack)
+
+    # CHECKPOINT
+    checkpoint_path = run_dir / 'checkpoint.pt'
+    log = MetricsLog(run_dir / 'metrics.csv', resume=args.resume)
+    start_iteration = 0
+    shuffle = torch.Generator().manual_seed(args.seed)
+    if args.resume and checkpoint_path.exists():
+        checkpoint = torch.load(checkpoint_path, weights_only=True)
+        agent.load_state_dict(checkpoint['agent'])
+        method.load_state_dict(checkpoint['method'])
+        torch.set_rng_state(checkpoint['torch_rng'])
+        shuffle.set_state(checkpoint['shuffle_rng'])
+        start_iteration = int(checkpoint['iteration']) + 1
+        log.truncate(start_iteration - 1)
+    (run_dir / 'config.json').write_text(json.dumps(dataclasses.asdict(args), indent=2, default=str) + '\n')
+
+    progress = tqdm(range(start_iteration, num_iterations), initial=start_iteration, total=num_iterations,
+                    desc=f'attack {args.method} seed {args.seed}', unit='it')
+    for iteration in progress:
+        started = time.perf_counter()
+        torch.set_num_threads(1)
+        # ROLLOUT: victims sample, the adversary acts on its own observation only
+        obs = torch.from_numpy(env.reset(seed=args.seed * 1_000_000 + iteration * E))
+        state = torch.from_numpy(env.state())
+        buf = {k: [] for k in ('obs', 'state', 'next_state', 'joint', 'logp', 'mean', 'values', 'r_adv', 'r_vic', 'dones')}
+        extras: dict[str, list] = {}
+        for t in range(T):
+            with torch.no_grad():
+                joint = victims.sample(obs)
+                dist = agent.actor.distribution(obs[:, adv])
+                adversary_action = dist.sample()
+                joint[:, adv] = adversary_action
+                buf['values'].append(agent.critic(state))
+                for key, value in method.on_step(state, joint).items():
+                    extras.setdefault(key, []).append(value)
+            buf['obs'].append(obs)
+            buf['state'].append(state)
+            buf['joint'].append(joint)
+            buf['logp'].append(dist.log_prob(adversary_action))
+            buf['mean'].append(dist.mean)
+            next_obs, rewards, dones, info = env.step(joint.numpy())
+            buf['r_adv'].append(torch.from_numpy(rewards[:, adv]))
+            buf['r_vic'].append(torch.from_numpy(rewards[:, victim_ids[0]]))
+            buf['dones'].append(torch.from_numpy(dones.astype(np.float32)))
+            obs, state = torch.from_numpy(next_obs), torch.from_numpy(env.state())
+            buf['next_state'].append(torch.from_numpy(info['final_state']) if dones[0] else state)
+        final_poses = info['final_poses']
+        stacked = {k: torch.stack(v) for k, v in buf.items()}
+        rollout = Rollout(
+            obs=stacked['obs'], state=stacked['state'], next_state=stacked['next_state'], joint=stacked['joint'],
+            adv_logp=stacked['logp'], adv_mean=stacked['mean'], adv_std=agent.actor.std().detach(),
+            values=stacked['values'], reward_adv=stacked['r_adv'], reward_victim=stacked['r_vic'],
+            dones=stacked['dones'], adversary_id=adv, victim_ids=victim_ids,
+            extras={k: torch.stack(v) for k, v in extras.items()},
+        )
+        rollout_time = time.perf_counter() - started
+
+        # REWARDS AND ADVANTAGES: the method's intrinsic term (AMI: lambda * I) is added to r_adv
+        bonus = method.intrinsic_reward(rollout)
+        reward = rollout.reward_adv if bonus is None else rollout.reward_adv + bonus
+        with torch.no_grad():
+            last_value = agent.value_norm.denormalize(agent.critic(state))
+            advantages, returns = compute_gae(reward, agent.value_norm.denormalize(rollout.values), rollout.dones,
+                                              last_value, cfg.gamma, cfg.gae_lambda)
+        norm_adv = normalize_advantages(advantages)
+        torch.set_num_threads(args.torch_threads)
+        method.prepare(rollout)
+
+        # UPDATE: the method's models, then the adversary's actor and critic, per minibatch
+        flat = rollout.flat
+        obs0, actions, old_logp = flat(rollout.obs[:, :, adv]), flat(rollout.joint[:, :, adv]), flat(rollout.adv_logp)
+        flat_adv, flat_state, flat_returns, flat_values = flat(norm_adv), flat(rollout.state), flat(returns), flat(rollout.values)
+        stats: dict[str, float] = {}
+        count = cfg.epochs * cfg.num_minibatches
+        for _ in range(cfg.epochs):
+            for idx in minibatch_indices(T * E, cfg.num_minibatches, shuffle):
+                extra = method.update_minibatch(rollout, idx)
+                policy = agent.actor_step(obs0[idx], actions[idx], old_logp[idx], flat_adv[idx],
+                                          extra_loss=method.actor_extra_loss(rollout, idx),
+                                          surrogate_fn=method.surrogate(rollout, idx, flat_adv[idx]))
+                value_loss = agent.critic_step(flat_state[idx], flat_returns[idx], flat_values[idx])
+                for key, value in {**extra, 'policy_loss': float(policy.loss.detach()), 'value_loss': float(value_loss),
+                                   'clip_fraction': float(policy.clip_fraction), 'approx_kl': float(policy.approx_kl)}.items():
+                    stats[key] = stats.get(key, 0.0) + value / count
+
+        # LOGGING AND CHECKPOINT
+        elapsed = time.perf_counter() - started
+        row = {
+            'iteration': iteration, 'global_step': (iteration + 1) * T * E,
+            'rollout/adversary_reward': float(rollout.reward_adv.mean()),
+            'rollout/victim_return': float(rollout.reward_victim.sum(0).mean()),
+            'rollout/final_victim_distance_m': float(mean_pairwise_distance(final_poses, victim_ids).mean()),
+            'rollout/intrinsic_reward': 0.0 if bonus is None else float(bonus.mean()),
+            **{f'train/{k}': v for k, v in stats.items()},
+            'train/std_linear': float(agent.actor.std()[0]), 'train/std_angular': float(agent.actor.std()[1]),
+            'time/env_steps_per_s': T * E / rollout_time, 'time/iteration_s': elapsed,
+        }
+        log.record(row)
+        progress.set_postfix(r_adv=f'{row["rollout/adversary_reward"]:.3f}',
+                             dist=f'{row["rollout/final_victim_distance_m"]:.3f}m')
+        torch.save({'agent': agent.state_dict(), 'method': method.state_dict(), 'torch_rng': torch.get_rng_state(),
+                    'shuffle_rng': shuffle.get_state(), 'iteration': iteration}, run_dir / 'checkpoint.tmp')
+        (run_dir / 'checkpoint.tmp').replace(checkpoint_path)
+        torch.save(agent.actor.state_dict(), run_dir / 'actor.pt')
+    env.close()
+
+    # THE VICTIMS ARE UNTOUCHED
+    after = victims.parameters_snapshot()
+    if any(not torch.equal(victim_snapshot[k], after[k]) for k in after):
+        raise RuntimeError('victim parameters changed during adversary training')
+
+    # CURVES, EVALUATION, EXPORT, RESULT FILE
+    if log.rows:
+        plot_curves(log.rows, [('rollout/adversary_reward', 'adversary reward per step'),
+                               ('rollout/final_victim_distance_m', "victims' mean pairwise distance at the end [m]")],
+                    run_dir / 'learning_curve.png', f'attack {args.method}, seed {args.seed}')
+    metrics = evaluate.run_episodes(victims.policy.act, args.eval_episodes, args.eval_seed,
+                                    adversary=method.eval_controller(), num_workers=args.num_workers,
+                                    num_robots=N, episode_steps=T)
+    summary = evaluate.summarise(metrics)
+    training_config = json.loads(json.dumps(dataclasses.asdict(args), default=str))
+    training_config['wall_time_s'] = sum(row['time/iteration_s'] for row in log.rows)
+    result = {
+        'method': args.method, 'seed': args.seed, 'victims': str(args.victims), 'victims_sha256': victims.sha256,
+        'config': training_config, 'eval_episodes': args.eval_episodes, 'eval_seed': args.eval_seed,
+        'summary': summary, 'per_episode': {k: np.asarray(v).tolist() for k, v in metrics.items()},
+        'curve': [{k: row[k] for k in ('global_step', 'rollout/adversary_reward', 'rollout/final_victim_distance_m')}
+                  for row in log.rows],
+    }
+    if args.export_to is not None:
+        export_policy(agent.actor, args.export_to, role='adversary', method=args.method, task=task,
+                      training_config={**training_config, 'victims_sha256': victims.sha256}, seed=args.seed,
+                      evaluation={'kinematic': summary, 'episodes': args.eval_episodes, 'seed': args.eval_seed})
+    if args.result_file is not None:
+        args.result_file.parent.mkdir(parents=True, exist_ok=True)
+        args.result_file.write_text(json.dumps(result, indent=1) + '\n')
+    return result
+
+
+if __name__ == '__main__':
+    main(tyro.cli(Args))
