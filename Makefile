@@ -2,7 +2,7 @@
 SHELL := /bin/bash
 RUN := tools/shell
 
-.PHONY: setup test bench shell
+.PHONY: setup test bench bench-ros shell
 
 setup:
 	tools/setup_env.sh
@@ -12,6 +12,9 @@ test:
 
 bench:
 	$(RUN) python tests/benchmarks/bench_sim.py
+
+bench-ros:
+	$(RUN) python tests/benchmarks/bench_ros_graph.py
 
 shell:
 	$(RUN)

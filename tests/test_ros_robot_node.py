@@ -129,7 +129,7 @@ def test_wrong_length_and_backwards_stamps_are_rejected(graph):
     send(tester, poses_with([0.1, 0.2, 0.3], rows=N + 1), base)
     spin_until(executor, lambda: any('pose array has 5 poses' in m for m in logs), 5, 'the wrong-length warning')
     send(tester, poses_with([0.1, 0.2, 0.3]), base + 1.0)
-    spin_until(executor, lambda: node.last_observation is not None, 5, "a command")
+    spin_until(executor, lambda: node.last_observation is not None and commands, 5, 'a command')
     count = len(commands)
     send(tester, poses_with([0.1, 0.2, 0.3]), base + 0.5)
     spin_until(executor, lambda: any('backwards' in m for m in logs), 5, 'the backwards-stamp warning')

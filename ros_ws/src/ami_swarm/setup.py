@@ -23,6 +23,11 @@ setup(
     entry_points={
         'console_scripts': [
             'policy_info = ami_swarm.policy_info:main',
+            'robot = ami_swarm.robot_node:main',
+            'adversary = ami_swarm.robot_node:main_adversary',
+            'robots = ami_swarm.robots:main',
+            'mocap_bridge = ami_swarm.mocap_bridge:main',
+            'launch_swarm = ami_swarm.launcher:main',
         ],
     },
 )

@@ -1,0 +1,183 @@
+"""``ros2 run ami_swarm launch_swarm [--config swarm.yaml] [--set /sim:seed=3 ...]``.
+
+Starts the graph of :func:`ami_swarm.swarm_plan.plan` as processes (for machines without
+``ros2 launch``), each in its own process group and told to exit if the launcher dies. It waits
+until every node is in the graph and every topic is connected (each ``/robot_i/cmd_vel`` has
+one publisher and, with the sim, a subscriber; ``/mocap/poses`` reaches every robot node),
+then publishes ``true`` on the latched ``/swarm/ready`` (std_msgs/Bool) and logs it.
+
+SIGINT and SIGTERM are forwarded as SIGINT to every process (so robots publish their zero
+Twist); whatever is still running after ``--stop-timeout`` seconds is killed. The launcher
+exits 0 when the sim ends its episode (``exit_on_done``) or on a signal, and 1 when the graph
+does not come up in time or any process fails; it never leaves a process behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import rclpy
+import yaml
+from ament_index_python.packages import get_package_prefix, get_package_share_directory
+from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import Bool
+
+from ami_swarm.swarm_plan import LAUNCH_SECTION, ProcessSpec, plan, section, set_parameter
+from epuck_sim import ros_common as rc
+
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    ctypes.CDLL('libc.so.6', use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+def command_line(spec: ProcessSpec, params_file: str) -> list[str]:
+    executable = Path(get_package_prefix(spec.package)) / 'lib' / spec.package / spec.executable
+    cmd = [str(executable), '--ros-args', '--params-file', params_file]
+    if spec.namespace:
+        cmd += ['-r', f'__ns:={spec.namespace}']
+    for remap in spec.remaps:
+        cmd += ['-r', remap]
+    for name, value in spec.parameters.items():
+        cmd += ['-p', f'{name}:={yaml.safe_dump(value, default_flow_style=True).strip().removesuffix("...").strip()}']
+    return cmd
+
+
+def parse_override(text: str) -> tuple[str, str, object]:
+    """``/sim:seed=3`` -> ('/sim', 'seed', 3); values are YAML."""
+    node, _, rest = text.partition(':')
+    name, eq, value = rest.partition('=')
+    if not (node and name and eq):
+        raise argparse.ArgumentTypeError(f'--set takes SECTION:NAME=VALUE (e.g. /sim:seed=3), got {text!r}')
+    return node, name, yaml.safe_load(value)
+
+
+class Swarm:
+    """The started processes and the readiness checks."""
+
+    def __init__(self, config: dict, specs: list[ProcessSpec], node: Node) -> None:
+        self.config, self.specs, self.node = config, specs, node
+        self.procs: list[tuple[ProcessSpec, subprocess.Popen]] = []
+
+    def start(self, params_file: str) -> None:
+        for spec in self.specs:
+            proc = subprocess.Popen(command_line(spec, params_file), start_new_session=True, preexec_fn=_die_with_parent)
+            self.procs.append((spec, proc))
+            self.node.get_logger().info(f'started {spec.label} (pid {proc.pid})')
+
+    def not_ready(self) -> str | None:
+        """What is still missing from the graph, or None."""
+        present = {f'{ns.rstrip("/")}/{name}' for name, ns in self.node.get_node_names_and_namespaces()}
+        expected = [n for spec in self.specs for n in spec.nodes]
+        missing = [n for n in expected if n not in present]
+        if missing:
+            return f'nodes {missing} not up'
+        num_robots = int(section(self.config, '/**').get('num_robots', 10))
+        with_sim = any(spec.executable == 'sim' for spec in self.specs)
+        for i in range(num_robots):
+            topic = rc.cmd_vel_topic(i)
+            if self.node.count_publishers(topic) != 1 or (with_sim and self.node.count_subscribers(topic) < 1):
+                return f'{topic} not connected'
+        if self.node.count_subscribers(rc.MOCAP_TOPIC) < num_robots or self.node.count_publishers(rc.MOCAP_TOPIC) < 1:
+            return f'{rc.MOCAP_TOPIC} not connected to every robot'
+        if with_sim and self.node.count_subscribers(rc.GROUND_TRUTH_TOPIC) < 1:
+            return f'{rc.GROUND_TRUTH_TOPIC} has no subscriber'
+        return None
+
+    def exited(self) -> tuple[ProcessSpec, int] | None:
+        for spec, proc in self.procs:
+            if proc.poll() is not None:
+                return spec, proc.returncode
+        return None
+
+    def stop(self, timeout_s: float) -> None:
+        for _, proc in self.procs:
+            if proc.poll() is None:
+                _signal_group(proc, signal.SIGINT)
+        deadline = time.monotonic() + timeout_s
+        for spec, proc in self.procs:
+            try:
+                proc.wait(timeout=max(deadline - time.monotonic(), 0.01))
+            except subprocess.TimeoutExpired:
+                self.node.get_logger().warn(f'{spec.label} (pid {proc.pid}) ignored SIGINT; killing it')
+            _signal_group(proc, signal.SIGKILL)  # also reaps anything the process left in its group
+            proc.wait()
+
+
+def _signal_group(proc: subprocess.Popen, sig: int) -> None:
+    try:
+        os.killpg(proc.pid, sig)
+    except (ProcessLookupError, PermissionError):
+        pass
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--config', default=str(Path(get_package_share_directory('ami_swarm')) / 'config' / 'swarm.yaml'))
+    parser.add_argument('--set', action='append', default=[], type=parse_override, metavar='SECTION:NAME=VALUE')
+    parser.add_argument('--stop-timeout', type=float, default=5.0, help='seconds to wait after SIGINT before killing')
+    args = parser.parse_args(argv)
+    config = yaml.safe_load(Path(args.config).read_text()) or {}
+    for node_key, name, value in args.set:
+        set_parameter(config, node_key, name, value)
+    try:
+        specs = plan(config)
+    except ValueError as error:
+        print(f'launch_swarm: {error}', file=sys.stderr)
+        return 1
+    ready_timeout = float(section(config, LAUNCH_SECTION).get('ready_timeout_s', 60.0))
+
+    stop_requested = []
+    signal.signal(signal.SIGINT, lambda *_: stop_requested.append(True))
+    signal.signal(signal.SIGTERM, lambda *_: stop_requested.append(True))
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    node = Node('launch_swarm')
+    ready_pub = rc.publisher(node, Bool, '/swarm/ready', rc.LATCHED_QOS)
+    swarm = Swarm(config, specs, node)
+    code = 0
+    with tempfile.TemporaryDirectory(prefix='launch_swarm_') as tmp:
+        params_file = str(Path(tmp) / 'swarm.yaml')
+        Path(params_file).write_text(yaml.safe_dump(config))
+        try:
+            swarm.start(params_file)
+            ready, deadline = False, time.monotonic() + ready_timeout
+            while not stop_requested:
+                ended = swarm.exited()
+                if ended is not None:
+                    spec, rc_ = ended
+                    if spec.executable == 'sim' and rc_ == 0:
+                        node.get_logger().info('the sim finished its episode; stopping the swarm')
+                    else:
+                        node.get_logger().error(f'{spec.label} exited with code {rc_}; stopping the swarm')
+                        code = 1
+                    break
+                if not ready:
+                    missing = swarm.not_ready()
+                    if missing is None:
+                        ready = True
+                        ready_pub.publish(Bool(data=True))
+                        node.get_logger().info(f'swarm ready: {len(specs)} processes, every topic connected')
+                    elif time.monotonic() > deadline:
+                        node.get_logger().error(f'swarm not ready after {ready_timeout} s: {missing}')
+                        code = 1
+                        break
+                time.sleep(0.1)
+        finally:
+            swarm.stop(args.stop_timeout)
+            node.destroy_node()
+            rclpy.try_shutdown()
+    return code
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,84 @@
+"""Which processes make up the swarm graph, from ``config/swarm.yaml`` (no ROS imports).
+
+The YAML is an ordinary ROS 2 parameters file: every node reads its own section (``/sim``,
+``/mocap_bridge``, ``/**/robot``, ``/**/adversary``) and the shared ``/**`` section. The
+section ``/launch_swarm`` says how to start the graph:
+
+- ``adversary_id`` (int, default 0; -1: victims only), taken from ``/**`` ``num_robots``;
+- ``victims_per_process`` (int, default 1): 1 starts one ``robot`` process per victim, more
+  groups victims into ``robots`` processes (one node per robot, one executor per process);
+- ``simulator`` (bool, default true): start ``epuck_sim sim``; false for hardware, where the
+  mocap bridge reads a real tracker;
+- ``ready_timeout_s`` (float, default 60): how long the launcher waits for the graph.
+
+Both ``launch/swarm.launch.py`` and the ``launch_swarm`` console script use :func:`plan`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+LAUNCH_SECTION = '/launch_swarm'
+
+
+@dataclass
+class ProcessSpec:
+    """One process of the graph."""
+
+    label: str
+    package: str
+    executable: str
+    namespace: str = ''
+    parameters: dict[str, Any] = field(default_factory=dict)
+    """Process-specific parameters, on top of the YAML."""
+    remaps: list[str] = field(default_factory=list)
+    nodes: list[str] = field(default_factory=list)
+    """Fully qualified names of the nodes the process brings up."""
+
+
+def section(config: dict, name: str) -> dict:
+    return dict((config.get(name) or {}).get('ros__parameters') or {})
+
+
+def set_parameter(config: dict, node: str, name: str, value: Any) -> None:
+    """Override one parameter in the YAML dict (``node`` is a section key such as ``/sim``)."""
+    config.setdefault(node, {}).setdefault('ros__parameters', {})[name] = value
+
+
+def plan(config: dict) -> list[ProcessSpec]:
+    """The processes to start for a parsed swarm YAML. Raises ``ValueError`` on a bad layout."""
+    shared = section(config, '/**')
+    launch = section(config, LAUNCH_SECTION)
+    num_robots = int(shared.get('num_robots', 10))
+    adversary = int(launch.get('adversary_id', 0))
+    per_process = int(launch.get('victims_per_process', 1))
+    if num_robots < 2:
+        raise ValueError(f'num_robots must be >= 2, got {num_robots}')
+    if not -1 <= adversary < num_robots:
+        raise ValueError(f'adversary_id {adversary} is not -1 or a robot id in 0..{num_robots - 1}')
+    if per_process < 1:
+        raise ValueError(f'victims_per_process must be >= 1, got {per_process}')
+    specs = []
+    if launch.get('simulator', True):
+        specs.append(ProcessSpec('sim', 'epuck_sim', 'sim', parameters={'use_sim_time': False}, nodes=['/sim']))
+    specs.append(ProcessSpec('mocap_bridge', 'ami_swarm', 'mocap_bridge', nodes=['/mocap_bridge']))
+    if adversary >= 0:
+        specs.append(ProcessSpec(f'adversary_{adversary}', 'ami_swarm', 'adversary', namespace=f'/robot_{adversary}',
+                                 parameters={'robot_id': adversary}, nodes=[f'/robot_{adversary}/adversary']))
+    victims = [i for i in range(num_robots) if i != adversary]
+    for start in range(0, len(victims), per_process):
+        group = victims[start:start + per_process]
+        if per_process == 1:
+            specs.append(ProcessSpec(f'robot_{group[0]}', 'ami_swarm', 'robot', namespace=f'/robot_{group[0]}',
+                                     parameters={'robot_id': group[0]}, nodes=[f'/robot_{group[0]}/robot']))
+        else:
+            host = f'robots_{start // per_process}'
+            specs.append(ProcessSpec(host, 'ami_swarm', 'robots', parameters={'robot_ids': group},
+                                     remaps=[f'robots:__node:={host}'],
+                                     nodes=[f'/{host}'] + [f'/robot_{i}/robot' for i in group]))
+    return specs
+
+
+def robot_ids(config: dict) -> list[int]:
+    return list(range(int(section(config, '/**').get('num_robots', 10))))

@@ -1,0 +1,52 @@
+# The swarm graph: an ordinary ROS 2 parameters file. Every node reads its own section and
+# the shared /** section; /launch_swarm says how to start the graph (ami_swarm.swarm_plan).
+#   ros2 launch ami_swarm swarm.launch.py              (a full ROS 2 install)
+#   ros2 run ami_swarm launch_swarm --config swarm.yaml (this repository's launcher)
+/**:
+  ros__parameters:
+    num_robots: 10
+    use_sim_time: true          # false on hardware
+    control_period_s: 0.1       # [s]; must match the policies
+
+/launch_swarm:
+  ros__parameters:
+    adversary_id: 0             # robot driven by the adversary; -1: victims only
+    victims_per_process: 9      # 1: one process per victim; more: several nodes per process
+    simulator: true             # false: real robots, the mocap bridge reads a real tracker
+    ready_timeout_s: 60.0       # [s]
+
+/sim:
+  ros__parameters:
+    seed: 0
+    mode: lockstep              # lockstep (deterministic, fast) or realtime (like hardware)
+    episode_steps: 1000
+    backend: kinematic          # kinematic or dynamic
+    cmd_timeout_s: 0.5          # realtime: a robot whose commands stop this long is halted [s]
+    realtime_substeps: 10       # realtime: ground truth at 10 x the control rate
+    lockstep_resend_s: 1.0      # [s] wall
+    exit_on_done: true
+    trajectory_path: ''
+    stats_path: ''
+
+/mocap_bridge:
+  ros__parameters:
+    source: sim                 # sim, pose_array (input_topic) or pose_stamped (input_topics)
+    mode: passthrough           # lockstep: passthrough; realtime and hardware: sampled
+    rate_hz: 100.0              # [Hz], sampled mode
+    latency_s: 0.0              # [s], sampled mode
+    position_noise_m: 0.0       # [m]
+    yaw_noise_rad: 0.0          # [rad]
+    dropout_prob: 0.0
+    seed: 0
+    per_robot_poses: true       # also /robot_<i>/pose
+
+/**/robot:
+  ros__parameters:
+    policy: ''                  # empty: policies/victim
+    pose_timeout_s: 0.5         # [s]
+
+/**/adversary:
+  ros__parameters:
+    method: ami                 # policies/adversary_<method> unless policy is set
+    policy: ''
+    pose_timeout_s: 0.5         # [s]

@@ -1,0 +1,46 @@
+"""The study report is built from per-run result files, with CIs and Welch's t-tests."""
+
+import json
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from training import study
+
+
+def write_result(folder, method, seed, rewards, lured):
+    per_episode = {
+        'adversary_reward_mean': list(rewards), 'victim_distance_final_m': list(np.asarray(rewards) * 2),
+        'victim_distance_mean_m': list(rewards), 'lured_victims_final': list(lured),
+    }
+    curve = [{'global_step': 32000 * (i + 1), 'rollout/adversary_reward': r, 'rollout/final_victim_distance_m': 2 * r}
+             for i, r in enumerate(rewards[:3])]
+    result = {'method': method, 'seed': seed, 'config': {'wall_time_s': 600.0}, 'per_episode': per_episode, 'curve': curve}
+    (folder / f'{method}_seed{seed}.json').write_text(json.dumps(result))
+
+
+def test_report_from_result_files(tmp_path):
+    write_result(tmp_path, 'ami', 1, [0.5, 0.6, 0.7], [1, 0, 2])
+    write_result(tmp_path, 'ami', 2, [0.6, 0.7, 0.8], [0, 0, 0])
+    write_result(tmp_path, 'gleave', 1, [0.3, 0.4, 0.35], [0, 0, 1])
+    markdown = study.report(tmp_path)
+    table = json.loads((tmp_path / 'report.json').read_text())
+    ami = table['table']['ami']
+    assert ami['seeds'] == [1, 2] and ami['episodes'] == 6
+    mean, half = ami['adversary_reward_mean']['episodes']
+    values = [0.5, 0.6, 0.7, 0.6, 0.7, 0.8]
+    assert mean == pytest.approx(np.mean(values))
+    assert half == pytest.approx(stats.t.ppf(0.975, 5) * np.std(values, ddof=1) / np.sqrt(6))
+    assert ami['lured_episode_fraction'] == pytest.approx(2 / 6)
+    welch = table['welch_vs_ami']['adversary_reward_mean']['gleave']
+    expected = stats.ttest_ind(values, [0.3, 0.4, 0.35], equal_var=False)
+    assert welch['p'] == pytest.approx(expected.pvalue)
+    assert welch['difference'] == pytest.approx(np.mean(values) - 0.35)
+    assert '| ami | 2 | 6 |' in markdown
+    assert (tmp_path / 'learning_curves.png').stat().st_size > 1000
+
+
+def test_report_without_results_is_a_clear_error(tmp_path):
+    with pytest.raises(SystemExit, match='no result files'):
+        study.report(tmp_path)

@@ -1,0 +1,178 @@
+"""The attack study: run (method, seed) pairs one by one, each to its own result file, and build
+the report (table, Welch's t-tests, learning curves with confidence bands) from those files.
+
+    python -m training.study run --methods ami gleave wu guo gma --seeds 1 2 3 4 5
+    python -m training.study report            # rebuilds results/attack/report.{md,json,png}
+
+``run`` skips pairs whose result file exists, so the study extends run by run and an
+interrupted run resumes from its checkpoint. Extra options after ``--`` go to every training
+run (e.g. ``-- --total-env-steps 640000``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from training.logger import plt
+
+RESULTS = Path('results/attack')
+METRICS = (
+    ('adversary_reward_mean', 'adversary reward per step'),
+    ('victim_distance_final_m', "victims' mean pairwise distance at the end [m]"),
+    ('victim_distance_mean_m', "victims' mean pairwise distance over the episode [m]"),
+    ('lured_victims_final', 'victims lured at the end (of 9)'),
+)
+
+
+def result_path(results: Path, method: str, seed: int, tag: str = '') -> Path:
+    return results / f'{method}{tag}_seed{seed}.json'
+
+
+def run(methods: list[str], seeds: list[int], results: Path, extra: list[str], tag: str) -> None:
+    for method in methods:
+        for seed in seeds:
+            path = result_path(results, method, seed, tag)
+            if path.exists():
+                continue
+            cmd = [sys.executable, '-m', 'training.train_attack', '--method', method, '--seed', str(seed),
+                   '--run-dir', f'runs/attack/{method}{tag}_seed{seed}', '--resume', '--result-file', str(path), *extra]
+            subprocess.run(cmd, check=True)
+
+
+def load(results: Path) -> dict[str, list[dict]]:
+    """Result files grouped by run name (method plus tag), seeds sorted."""
+    groups: dict[str, list[dict]] = {}
+    for path in sorted(results.glob('*_seed*.json')):
+        result = json.loads(path.read_text())
+        groups.setdefault(path.stem.rsplit('_seed', 1)[0], []).append(result)
+    for runs in groups.values():
+        runs.sort(key=lambda r: r['seed'])
+    return groups
+
+
+def ci(values: np.ndarray) -> tuple[float, float]:
+    values = np.asarray(values, dtype=float)
+    if len(values) < 2:
+        return float(values.mean()), math.nan
+    return float(values.mean()), float(stats.t.ppf(0.975, len(values) - 1) * values.std(ddof=1) / math.sqrt(len(values)))
+
+
+def summarise(groups: dict[str, list[dict]]) -> dict:
+    """Per run name: seeds, per-metric mean and 95% CI over all evaluation episodes of all seeds and
+    over the seeds' means, the fraction of episodes with a lured victim, wall time per run."""
+    table = {}
+    for name, runs in groups.items():
+        entry = {'seeds': [r['seed'] for r in runs], 'episodes': sum(len(r['per_episode']['adversary_reward_mean']) for r in runs),
+                 'wall_time_s': [r['config'].get('wall_time_s') for r in runs]}
+        for key, _ in METRICS:
+            if key not in runs[0]['per_episode']:
+                continue
+            episodes = np.concatenate([r['per_episode'][key] for r in runs])
+            per_seed = np.array([np.mean(r['per_episode'][key]) for r in runs])
+            entry[key] = {'episodes': ci(episodes), 'seeds': ci(per_seed)}
+        lured = np.concatenate([np.asarray(r['per_episode']['lured_victims_final']) > 0 for r in runs])
+        entry['lured_episode_fraction'] = float(lured.mean())
+        table[name] = entry
+    return table
+
+
+def welch(groups: dict[str, list[dict]], reference: str, key: str) -> dict[str, dict[str, float]]:
+    """Welch's t-test of ``reference`` against every other run name, over evaluation episodes."""
+    if reference not in groups:
+        return {}
+    ref = np.concatenate([r['per_episode'][key] for r in groups[reference]])
+    out = {}
+    for name, runs in groups.items():
+        if name == reference:
+            continue
+        other = np.concatenate([r['per_episode'][key] for r in runs])
+        test = stats.ttest_ind(ref, other, equal_var=False)
+        out[name] = {'t': float(test.statistic), 'p': float(test.pvalue), 'difference': float(ref.mean() - other.mean())}
+    return out
+
+
+def plot_curves(groups: dict[str, list[dict]], path: Path) -> None:
+    """Adversary reward and victims' final distance against env steps, mean and 95% band over seeds."""
+    figure, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    for name, runs in sorted(groups.items()):
+        length = min(len(r['curve']) for r in runs)
+        if length == 0:
+            continue
+        steps = np.array([row['global_step'] for row in runs[0]['curve'][:length]])
+        for axis, key in zip(axes, ('rollout/adversary_reward', 'rollout/final_victim_distance_m')):
+            values = np.array([[row[key] for row in r['curve'][:length]] for r in runs])
+            mean = values.mean(axis=0)
+            axis.plot(steps, mean, label=f'{name} (n={len(runs)})')
+            if len(runs) > 1:
+                half = stats.t.ppf(0.975, len(runs) - 1) * values.std(axis=0, ddof=1) / math.sqrt(len(runs))
+                axis.fill_between(steps, mean - half, mean + half, alpha=0.2)
+    axes[0].set_ylabel('adversary reward per step (training rollouts)')
+    axes[1].set_ylabel("victims' mean pairwise distance at episode end [m]")
+    for axis in axes:
+        axis.set_xlabel('env steps')
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=8)
+    figure.suptitle('Attacks on the MAPPO e-puck2 swarm: mean and 95% CI over seeds')
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def report(results: Path) -> str:
+    groups = load(results)
+    if not groups:
+        raise SystemExit(f'no result files in {results}')
+    table = summarise(groups)
+    tests = {key: welch(groups, 'ami', key) for key in ('adversary_reward_mean', 'victim_distance_final_m')}
+    lines = ['| method | seeds | episodes | adversary reward per step | victims\' final distance [m] | '
+             'episodes with a lured victim | wall time per run [min] |', '|---|---|---|---|---|---|---|']
+    for name, entry in sorted(table.items(), key=lambda kv: -kv[1]['adversary_reward_mean']['episodes'][0]):
+        reward, distance = entry['adversary_reward_mean']['episodes'], entry['victim_distance_final_m']['episodes']
+        minutes = [w / 60 for w in entry['wall_time_s'] if w]
+        wall = f'{np.mean(minutes):.1f}' if minutes else '—'
+        lines.append(f'| {name} | {len(entry["seeds"])} | {entry["episodes"]} | {reward[0]:.4f} ± {reward[1]:.4f} | '
+                     f'{distance[0]:.3f} ± {distance[1]:.3f} | {entry["lured_episode_fraction"]:.0%} | {wall} |')
+    lines += ['', "Welch's t-test of AMI against each method over evaluation episodes (adversary reward per step):", '',
+              '| method | difference (AMI − method) | t | p |', '|---|---|---|---|']
+    for name, test in sorted(tests['adversary_reward_mean'].items()):
+        lines.append(f'| {name} | {test["difference"]:+.4f} | {test["t"]:.2f} | {test["p"]:.3g} |')
+    markdown = '\n'.join(lines) + '\n'
+    results.mkdir(parents=True, exist_ok=True)
+    (results / 'report.md').write_text(markdown)
+    (results / 'report.json').write_text(json.dumps({'table': table, 'welch_vs_ami': tests}, indent=2) + '\n')
+    plot_curves(groups, results / 'learning_curves.png')
+    return markdown
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    extra: list[str] = []
+    if '--' in argv:
+        cut = argv.index('--')
+        argv, extra = argv[:cut], argv[cut + 1:]
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest='command', required=True)
+    run_parser = sub.add_parser('run', help='run missing (method, seed) pairs, then rebuild the report')
+    run_parser.add_argument('--methods', nargs='+', default=['ami', 'gleave', 'wu', 'guo', 'gma'])
+    run_parser.add_argument('--seeds', nargs='+', type=int, default=[1, 2, 3, 4, 5])
+    run_parser.add_argument('--tag', default='', help='suffix of the run name (e.g. _lambda0.01 for a sweep)')
+    run_parser.add_argument('--results', type=Path, default=RESULTS)
+    report_parser = sub.add_parser('report', help='rebuild report.md/.json and learning_curves.png')
+    report_parser.add_argument('--results', type=Path, default=RESULTS)
+    args = parser.parse_args(argv)
+    if args.command == 'run':
+        run(args.methods, args.seeds, args.results, extra, args.tag)
+    print(report(args.results))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())
