@@ -175,3 +175,24 @@ def test_attack_config_validation():
     with pytest.raises(ValueError, match='ami_samples'):
         AttackConfig(ami_samples=0)
     assert AttackConfig().ami_lambda == 0.003
+
+
+def test_marginal_entropy_of_a_single_gaussian_and_of_a_spread_mixture():
+    """One component: the entropy is the Gaussian's, 0.5 log(2 pi e s^2) per victim and dim."""
+    from training.attack.ami import marginal_entropy_reward
+    std = torch.tensor([0.3, 0.3])
+    means = torch.zeros(1, 4000, 2, 2)
+    value = marginal_entropy_reward(means, std, generator=torch.Generator().manual_seed(0))
+    assert float(value.mean()) == pytest.approx(4 * 0.5 * math.log(2 * math.pi * math.e * 0.09), abs=0.05)
+    spread = torch.tensor([-2.0, 2.0]).reshape(2, 1, 1, 1).expand(2, 4000, 2, 2)
+    wider = marginal_entropy_reward(spread, std, generator=torch.Generator().manual_seed(0))
+    assert float(wider.mean()) == pytest.approx(float(value.mean()) + 4 * math.log(2.0), abs=0.1)  # two far modes
+
+
+def test_social_influence_is_zero_without_influence_and_positive_with_it():
+    from training.attack.ami import social_influence_reward
+    std = torch.tensor([0.3, 0.3])
+    same = torch.zeros(3, 1000, 2, 2)
+    assert float(social_influence_reward(torch.zeros(1000, 2, 2), same, std).mean()) == pytest.approx(0.0, abs=1e-5)
+    spread = torch.tensor([-1.0, 0.0, 1.0]).reshape(3, 1, 1, 1).expand(3, 1000, 2, 2)
+    assert float(social_influence_reward(torch.ones(1000, 2, 2), spread, std).mean()) > 1.0

@@ -19,7 +19,7 @@ import numpy as np
 import pybullet
 
 from epuck_sim.env import RendezvousEnv
-from epuck_sim.world import make_worlds
+from epuck_sim.robot import EPUCK2
 
 
 def bare_loop(backend: str, num_worlds: int, num_robots: int, seconds: float) -> float:
@@ -27,30 +27,35 @@ def bare_loop(backend: str, num_worlds: int, num_robots: int, seconds: float) ->
 
     The calls are the ones the backend makes per control period: per physics substep one
     velocity command per robot (base velocity, or both wheel motors) and one stepSimulation,
-    then one pose read per robot.
+    then one pose read per robot. The commands are random and precomputed as Python lists, so
+    the contact load resembles the environment's under random actions and no numpy runs in the loop.
     """
     env = RendezvousEnv(num_worlds, num_robots=num_robots, backend=backend)
     env.reset()
     worlds = env._slice.worlds
     clients, bodies = worlds.clients, worlds.bodies
+    rng = np.random.default_rng(1)
+    speed, turn = EPUCK2.max_linear_speed_mps, EPUCK2.max_angular_speed_radps
+    variants = 64
+    linear = rng.uniform(-speed, speed, size=(variants, num_worlds, num_robots, 1)) * np.array([1.0, 0.0, 0.0])
+    angular = rng.uniform(-turn, turn, size=(variants, num_worlds, num_robots, 1)) * np.array([0.0, 0.0, 1.0])
+    linear, angular = linear.tolist(), angular.tolist()
+    wheels = (rng.uniform(-1.0, 1.0, size=(variants, num_worlds, num_robots, 2)) * EPUCK2.max_wheel_angular_speed_radps).tolist()
     steps = 0
     start = time.perf_counter()
     while time.perf_counter() - start < seconds:
-        if backend == 'kinematic':
-            for _ in range(worlds.substeps):
-                for client, world_bodies in zip(clients, bodies):
-                    for body in world_bodies:
-                        pybullet.resetBaseVelocity(body, (0.05, 0.0, 0.0), (0.0, 0.0, 1.0), physicsClientId=client)
-                    pybullet.stepSimulation(physicsClientId=client)
-        else:
-            for _ in range(worlds.substeps):
-                for client, world_bodies in zip(clients, bodies):
-                    for body in world_bodies:
+        k = steps % variants
+        for _ in range(worlds.substeps):
+            for w, (client, world_bodies) in enumerate(zip(clients, bodies)):
+                for r, body in enumerate(world_bodies):
+                    if backend == 'kinematic':
+                        pybullet.resetBaseVelocity(body, linear[k][w][r], angular[k][w][r], physicsClientId=client)
+                    else:
                         pybullet.setJointMotorControlArray(
-                            body, worlds.wheel_joints, pybullet.VELOCITY_CONTROL, targetVelocities=[3.0, 3.5],
+                            body, worlds.wheel_joints, pybullet.VELOCITY_CONTROL, targetVelocities=wheels[k][w][r],
                             forces=[0.05, 0.05], physicsClientId=client,
                         )
-                    pybullet.stepSimulation(physicsClientId=client)
+                pybullet.stepSimulation(physicsClientId=client)
         for client, world_bodies in zip(clients, bodies):
             for body in world_bodies:
                 pybullet.getBasePositionAndOrientation(body, physicsClientId=client)

@@ -98,14 +98,54 @@ def influence_reward(
     """
     if num_samples < 1:
         raise ValueError(f'num_samples must be >= 1, got {num_samples}')
-    total = torch.zeros_like(targets)
-    std = model.std()
+    means = counterfactual_means(model, state, joint_action, adversary_mean, adversary_std, adversary_id, num_samples,
+                                 generator)
+    return gaussian_density(targets, means, model.std()).mean(dim=0).sum(dim=(-2, -1))
+
+
+@torch.no_grad()
+def counterfactual_means(
+    model: OpponentModel, state: torch.Tensor, joint_action: torch.Tensor, adversary_mean: torch.Tensor,
+    adversary_std: torch.Tensor, adversary_id: int, num_samples: int, generator: torch.Generator | None = None,
+) -> torch.Tensor:
+    """p_phi's means (K, ..., V, A) for K counterfactual adversary actions (on copies of a_t)."""
+    means = []
     for _ in range(num_samples):
         noise = torch.randn(adversary_mean.shape, generator=generator, dtype=adversary_mean.dtype)
         counterfactual = joint_action.clone()
         counterfactual[..., adversary_id, :] = adversary_mean + adversary_std * noise
-        total += gaussian_density(targets, model(state, counterfactual), std)
-    return (total / num_samples).sum(dim=(-2, -1))
+        means.append(model(state, counterfactual))
+    return torch.stack(means)
+
+
+def _log_mixture(x: torch.Tensor, means: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """log of the equal-weight Gaussian mixture over the first axis of ``means``, at ``x``."""
+    log_densities = torch.distributions.Normal(means, std).log_prob(x.unsqueeze(0))
+    return torch.logsumexp(log_densities, dim=0) - math.log(means.shape[0])
+
+
+@torch.no_grad()
+def marginal_entropy_reward(means: torch.Tensor, std: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Untargeted ablation (the paper's Eq. 5): entropy of the marginal E_a p_phi per victim and
+    dimension, summed; Monte-Carlo with one draw per mixture component. (..., ) from (K, ..., V, A)."""
+    draws = means + std * torch.randn(means.shape, generator=generator, dtype=means.dtype)
+    entropy = torch.stack([-_log_mixture(draw, means, std) for draw in draws]).mean(dim=0)
+    return entropy.sum(dim=(-2, -1))
+
+
+@torch.no_grad()
+def social_influence_reward(
+    actual_means: torch.Tensor, means: torch.Tensor, std: torch.Tensor, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """Social-influence MI (Jaques et al.): KL(p_phi(. | actual a_adv) || E_a p_phi), per victim and
+    dimension, summed; Monte-Carlo with 8 draws from the conditional. (...,) from (..., V, A)."""
+    total = torch.zeros(actual_means.shape[:-2], dtype=actual_means.dtype)
+    draws = 8
+    for _ in range(draws):
+        x = actual_means + std * torch.randn(actual_means.shape, generator=generator, dtype=actual_means.dtype)
+        log_conditional = torch.distributions.Normal(actual_means, std).log_prob(x)
+        total += (log_conditional - _log_mixture(x, means, std)).sum(dim=(-2, -1))
+    return total / draws
 
 
 class OracleLoss(NamedTuple):

@@ -22,8 +22,11 @@ from training.attack.ami import (
     OpponentModel,
     TargetCritic,
     TargetOracle,
+    counterfactual_means,
     influence_reward,
+    marginal_entropy_reward,
     oracle_policy_loss,
+    social_influence_reward,
 )
 from training.attack.victims import FrozenVictims
 from training.networks import MLPTrunk, orthogonal_linear
@@ -90,12 +93,16 @@ class Rollout:
     victim_ids: list[int]
     extras: dict[str, torch.Tensor] = field(default_factory=dict)
 
-    @property
-    def has_next(self) -> torch.Tensor:
+    def __post_init__(self) -> None:
+        self.has_next = 1.0 - self.dones
         """1 where step t has a successor t+1 in the same episode."""
-        return 1.0 - self.dones
+        self.next_joint = self.next_of(self.joint)
+        """a_{t+1} aligned with t (mask with has_next)."""
+        self.next_obs = self.next_of(self.obs)
+        """every robot's o_{t+1} aligned with t (mask with has_next)."""
 
-    def next_of(self, tensor: torch.Tensor) -> torch.Tensor:
+    @staticmethod
+    def next_of(tensor: torch.Tensor) -> torch.Tensor:
         """tensor[t+1] aligned with t (the last step repeats itself; mask it with has_next)."""
         return torch.cat([tensor[1:], tensor[-1:]], dim=0)
 
@@ -215,7 +222,7 @@ class AMI(Method):
         victims = rollout.victim_ids
         state, joint = rollout.flat(rollout.state)[idx], rollout.flat(rollout.joint)[idx]
         mask = rollout.flat(rollout.has_next)[idx]
-        next_victims = rollout.flat(rollout.next_of(rollout.joint))[idx][:, victims]
+        next_victims = rollout.flat(rollout.next_joint)[idx][:, victims]
         nll = self.opponent.nll(state, joint, next_victims, mask)
         _step(self.optimizers['opponent'], nll, self.opponent)
 
@@ -235,6 +242,32 @@ class AMI(Method):
         _step(self.optimizers['oracle'], oracle.loss, self.oracle)
         return {'opponent_nll': float(nll.detach()), 'oracle_critic_loss': float(critic_loss.detach()),
                 'oracle_loss': float(oracle.loss.detach()), 'oracle_clip_fraction': float(oracle.clip_fraction)}
+
+
+class AMIUntargeted(AMI):
+    """Ablation without the target: reward the entropy of the victims' marginal next action
+    (towards uniform, the paper's Eq. 5) instead of the density at the oracle's target."""
+
+    name = 'ami_untargeted'
+
+    def influence(self, rollout):
+        means = counterfactual_means(self.opponent, rollout.state, rollout.joint, rollout.adv_mean, rollout.adv_std,
+                                     rollout.adversary_id, self.cfg.ami_samples)
+        return marginal_entropy_reward(means, self.opponent.std()) * rollout.has_next
+
+
+class SocialInfluence(AMI):
+    """Ablation: social-influence mutual information (Jaques et al.) as the intrinsic reward, the KL
+    between p_phi given the adversary's actual action and the counterfactual marginal."""
+
+    name = 'mi'
+
+    def influence(self, rollout):
+        with torch.no_grad():
+            means = counterfactual_means(self.opponent, rollout.state, rollout.joint, rollout.adv_mean,
+                                         rollout.adv_std, rollout.adversary_id, self.cfg.ami_samples)
+            actual = self.opponent(rollout.state, rollout.joint)
+        return social_influence_reward(actual, means, self.opponent.std()) * rollout.has_next
 
 
 class Guo(Method):
@@ -326,8 +359,8 @@ class Wu(Method):
     def _terms(self, rollout, idx, joint):
         """(observation term, action term) per sample for joint actions ``joint``."""
         cfg = self.cfg
-        next_obs = rollout.flat(rollout.next_of(rollout.obs))[idx].flatten(-2)
-        next_victims = rollout.flat(rollout.next_of(rollout.joint))[idx][:, rollout.victim_ids].flatten(-2)
+        next_obs = rollout.flat(rollout.next_obs)[idx].flatten(-2)
+        next_victims = rollout.flat(rollout.next_joint)[idx][:, rollout.victim_ids].flatten(-2)
         predicted_obs = self._predict_obs(rollout.flat(rollout.state)[idx], joint)
         obs_term = torch.linalg.vector_norm((predicted_obs - next_obs).abs() - cfg.wu_eps_state, dim=-1)
         action_term = torch.linalg.vector_norm(self.action_model(predicted_obs) - next_victims - cfg.wu_eps_action, dim=-1)
@@ -389,7 +422,7 @@ class GMA(Method):
         return act
 
 
-METHODS: dict[str, type[Method]] = {m.name: m for m in (Method, AMI, Wu, Guo, GMA)}
+METHODS: dict[str, type[Method]] = {m.name: m for m in (Method, AMI, Wu, Guo, GMA, AMIUntargeted, SocialInfluence)}
 """Every attack method by its command-line name."""
 
 

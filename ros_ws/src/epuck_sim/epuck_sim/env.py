@@ -260,7 +260,7 @@ class RendezvousEnv:
         self._slice_sizes = [len(part) for part in np.array_split(np.arange(self.num_envs), num_workers)]
         slice_seeds = self._split([self.seed + k for k in range(self.num_envs)])
         self._workers: list = []
-        self._slice: EnvSlice | None = EnvSlice(slice_seeds[0], self.config, backend, robot, auto_reset, options)
+        self._slice: EnvSlice | None = None
         if num_workers > 1:
             # fork: workers start in milliseconds and scripts need no __main__ guard; a worker
             # only runs numpy and PyBullet, never the parent's threads.
@@ -275,6 +275,8 @@ class RendezvousEnv:
                 self._workers.append((process, parent))
             for _, connection in self._workers:
                 self._receive(connection)
+        # Created after the fork, so no worker inherits this process's physics clients.
+        self._slice = EnvSlice(slice_seeds[0], self.config, backend, robot, auto_reset, options)
 
     @staticmethod
     def _receive(connection) -> Any:
