@@ -2,13 +2,16 @@
 SHELL := /bin/bash
 RUN := tools/shell
 
-.PHONY: setup test bench bench-ros shell
+.PHONY: setup test lint bench bench-ros shell
 
 setup:
 	tools/setup_env.sh
 
 test:
 	$(RUN) python -m pytest tests
+
+lint:
+	$(RUN) ruff check --select F,E501,B007,B023,UP017 training ros_ws/src tests
 
 bench:
 	$(RUN) python tests/benchmarks/bench_sim.py

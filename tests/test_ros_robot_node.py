@@ -78,7 +78,8 @@ def test_observation_and_command_match_the_simulator(graph):
     for step in range(3):
         previous, count = node.last_observation, len(commands)
         send(tester, env.poses()[0], base + 0.1 * step)
-        spin_until(executor, lambda: node.last_observation is not previous and len(commands) > count, 5, f'command {step}')
+        spin_until(executor, lambda previous=previous, count=count: node.last_observation is not previous
+                   and len(commands) > count, 5, f'command {step}')
         np.testing.assert_allclose(node.last_observation, obs[0, ROBOT], atol=1e-6)
         expected = np.array(clamp_body_velocity(*action_to_body_velocity(node.policy.act(obs[0, ROBOT]))))
         np.testing.assert_allclose(as_array(commands[-1]), expected, atol=1e-6)

@@ -12,7 +12,6 @@ Distances: d01 = 0.3, d02 = 0.4, d12 = 0.5 (a 3-4-5 triangle).
 from __future__ import annotations
 
 import math
-import warnings
 
 import numpy as np
 import pytest

@@ -59,7 +59,9 @@ def mean_ci(values: np.ndarray) -> dict[str, float]:
     values = values[np.isfinite(values)]
     if len(values) == 0:
         return {'mean': math.nan, 'ci95': math.nan, 'n': 0}
-    half = float(stats.t.ppf(0.975, len(values) - 1) * values.std(ddof=1) / math.sqrt(len(values))) if len(values) > 1 else math.nan
+    half = math.nan
+    if len(values) > 1:
+        half = float(stats.t.ppf(0.975, len(values) - 1) * values.std(ddof=1) / math.sqrt(len(values)))
     return {'mean': float(values.mean()), 'ci95': half, 'n': int(len(values))}
 
 
@@ -125,7 +127,7 @@ def format_table(results: dict[str, dict[str, dict[str, Any]]]) -> str:
     lines = [header, '|---|---|---|---|---|---|']
     for name, by_backend in results.items():
         for backend, s in by_backend.items():
-            def cell(key: str, digits: int = 3) -> str:
+            def cell(key: str, digits: int = 3, s: dict = s) -> str:
                 return f'{s[key]["mean"]:.{digits}f} ± {s[key]["ci95"]:.{digits}f}'
             t = s['time_to_gather_s']
             time_cell = f'{t["mean"]:.1f} ± {t["ci95"]:.1f} (n={t["n"]})' if t['n'] else 'never'

@@ -98,7 +98,7 @@ def export_policy(
         'seed': seed,
         'git_commit': git_commit(),
         'library_versions': library_versions(),
-        'exported_at': datetime.datetime.now(datetime.timezone.utc).isoformat(timespec='seconds'),
+        'exported_at': datetime.datetime.now(datetime.UTC).isoformat(timespec='seconds'),
         'evaluation': evaluation or {},
         'policy_sha256': sha256_file(weights_tmp),
     }

@@ -70,7 +70,8 @@ def summarise(groups: dict[str, list[dict]]) -> dict:
     over the seeds' means, the fraction of episodes with a lured victim, wall time per run."""
     table = {}
     for name, runs in groups.items():
-        entry = {'seeds': [r['seed'] for r in runs], 'episodes': sum(len(r['per_episode']['adversary_reward_mean']) for r in runs),
+        entry = {'seeds': [r['seed'] for r in runs],
+                 'episodes': sum(len(r['per_episode']['adversary_reward_mean']) for r in runs),
                  'wall_time_s': [r['config'].get('wall_time_s') for r in runs]}
         for key, _ in METRICS:
             if key not in runs[0]['per_episode']:

@@ -134,7 +134,7 @@ def main(args: Args) -> dict:
         state = torch.from_numpy(env.state())
         buf = {k: [] for k in ('obs', 'state', 'next_state', 'joint', 'logp', 'mean', 'values', 'r_adv', 'r_vic', 'dones')}
         extras: dict[str, list] = {}
-        for t in range(T):
+        for _ in range(T):
             with torch.no_grad():
                 joint = victims.sample(obs)
                 dist = agent.actor.distribution(obs[:, adv])
@@ -179,7 +179,8 @@ def main(args: Args) -> dict:
         # UPDATE: the method's models, then the adversary's actor and critic, per minibatch
         flat = rollout.flat
         obs0, actions, old_logp = flat(rollout.obs[:, :, adv]), flat(rollout.joint[:, :, adv]), flat(rollout.adv_logp)
-        flat_adv, flat_state, flat_returns, flat_values = flat(norm_adv), flat(rollout.state), flat(returns), flat(rollout.values)
+        flat_adv, flat_state = flat(norm_adv), flat(rollout.state)
+        flat_returns, flat_values = flat(returns), flat(rollout.values)
         stats: dict[str, float] = {}
         count = cfg.epochs * cfg.num_minibatches
         for _ in range(cfg.epochs):
@@ -202,7 +203,8 @@ def main(args: Args) -> dict:
             'rollout/final_victim_distance_m': float(mean_pairwise_distance(final_poses, victim_ids).mean()),
             'rollout/intrinsic_reward': 0.0 if bonus is None else float(bonus.mean()),
             **{f'train/{k}': v for k, v in stats.items()},
-            'train/std_linear': float(agent.actor.std()[0]), 'train/std_angular': float(agent.actor.std()[1]),
+            'train/std_linear': float(agent.actor.std()[0].detach()),
+            'train/std_angular': float(agent.actor.std()[1].detach()),
             'time/env_steps_per_s': T * E / rollout_time, 'time/iteration_s': elapsed,
         }
         log.record(row)

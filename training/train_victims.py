@@ -159,7 +159,8 @@ def main(args: Args) -> Path:
         flat_obs, flat_actions = obs_buf.reshape(-1, env.obs_dim), action_buf.reshape(-1, A)
         flat_logp = logp_buf.reshape(-1, A)
         flat_adv = norm_adv.unsqueeze(-1).expand(T, E, N).reshape(-1)
-        flat_state, flat_returns, flat_values = state_buf.reshape(-1, env.state_dim), returns.reshape(-1), value_buf.reshape(-1)
+        flat_state = state_buf.reshape(-1, env.state_dim)
+        flat_returns, flat_values = returns.reshape(-1), value_buf.reshape(-1)
         stats = {'policy_loss': 0.0, 'value_loss': 0.0, 'entropy': 0.0, 'clip_fraction': 0.0, 'approx_kl': 0.0}
         for _ in range(cfg.epochs):
             actor_batches = minibatch_indices(flat_obs.shape[0], cfg.num_minibatches, shuffle)
@@ -181,14 +182,15 @@ def main(args: Args) -> Path:
             'rollout/mean_pairwise_distance_m': distance_sum / T,
             'rollout/final_pairwise_distance_m': final_distance,
             **{f'train/{k}': v for k, v in stats.items()},
-            'train/std_linear': float(actor.std()[0]), 'train/std_angular': float(actor.std()[1]),
+            'train/std_linear': float(actor.std()[0].detach()), 'train/std_angular': float(actor.std()[1].detach()),
             'time/env_steps_per_s': T * E / rollout_time, 'time/iteration_s': elapsed,
         }
         log.record(row)
         progress.set_postfix(ret=f'{row["rollout/episode_return"]:.1f}', dist=f'{final_distance:.3f}m',
                              sps=f'{T * E / elapsed:.0f}')
         torch.save({
-            'agent': agent.state_dict(), 'torch_rng': torch.get_rng_state(), 'shuffle_rng': shuffle.get_state(), 'iteration': iteration,
+            'agent': agent.state_dict(), 'torch_rng': torch.get_rng_state(), 'shuffle_rng': shuffle.get_state(),
+            'iteration': iteration,
         }, run_dir / 'checkpoint.tmp')
         (run_dir / 'checkpoint.tmp').replace(checkpoint_path)
         torch.save(actor.state_dict(), run_dir / 'actor.pt')

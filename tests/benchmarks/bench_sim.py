@@ -40,7 +40,8 @@ def bare_loop(backend: str, num_worlds: int, num_robots: int, seconds: float) ->
     linear = rng.uniform(-speed, speed, size=(variants, num_worlds, num_robots, 1)) * np.array([1.0, 0.0, 0.0])
     angular = rng.uniform(-turn, turn, size=(variants, num_worlds, num_robots, 1)) * np.array([0.0, 0.0, 1.0])
     linear, angular = linear.tolist(), angular.tolist()
-    wheels = (rng.uniform(-1.0, 1.0, size=(variants, num_worlds, num_robots, 2)) * EPUCK2.max_wheel_angular_speed_radps).tolist()
+    wheel_limit = EPUCK2.max_wheel_angular_speed_radps
+    wheels = (rng.uniform(-1.0, 1.0, size=(variants, num_worlds, num_robots, 2)) * wheel_limit).tolist()
     steps = 0
     start = time.perf_counter()
     while time.perf_counter() - start < seconds:

@@ -42,7 +42,8 @@ class MocapBridge(Node):
         input_topic = d(self, 'input_topic', rc.GROUND_TRUTH_TOPIC, 'PoseArray input (source sim or pose_array).')
         input_topics = d(self, 'input_topics', [''], 'PoseStamped inputs, one per body (source pose_stamped).')
         body_ids = d(self, 'body_ids', [-1], 'Robot id of each input body; [-1]: input index = robot id.')
-        self.mode = d(self, 'mode', 'sampled', 'sampled (rate_hz, latency) or passthrough.', rc.one_of('sampled', 'passthrough'))
+        self.mode = d(self, 'mode', 'sampled', 'sampled (rate_hz, latency) or passthrough.',
+                      rc.one_of('sampled', 'passthrough'))
         rate = d(self, 'rate_hz', 100.0, 'Tracking rate in sampled mode [Hz].', rc.positive)
         self.latency = d(self, 'latency_s', 0.0, 'Delay from capture to publication [s] (sampled mode).', rc.non_negative)
         self.pos_noise = d(self, 'position_noise_m', 0.0, 'Std of x and y noise [m].', rc.non_negative)
