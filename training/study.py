@@ -2,6 +2,7 @@
 the report (table, Welch's t-tests, learning curves with confidence bands) from those files.
 
     python -m training.study run --methods ami gleave wu guo gma --seeds 1 2 3 4 5
+    python -m training.study clean             # the no-attack reference, evaluated the same way
     python -m training.study report            # rebuilds results/attack/report.{md,json,png}
 
 ``run`` skips pairs whose result file exists, so the study extends run by run and an
@@ -21,6 +22,8 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
+from epuck_sim.task import TaskConfig
+from training import evaluate
 from training.logger import plt
 
 RESULTS = Path('results/attack')
@@ -45,6 +48,20 @@ def run(methods: list[str], seeds: list[int], results: Path, extra: list[str], t
             cmd = [sys.executable, '-m', 'training.train_attack', '--method', method, '--seed', str(seed),
                    '--run-dir', f'runs/attack/{method}{tag}_seed{seed}', '--resume', '--result-file', str(path), *extra]
             subprocess.run(cmd, check=True)
+
+
+def clean_reference(results: Path, victims: Path, episodes: int, eval_seed: int) -> Path:
+    """The no-attack reference: robot 0 runs the victim policy, evaluated exactly like an attack."""
+    policy = evaluate.make_controller(str(victims), TaskConfig(adversary_id=None))
+    metrics = evaluate.run_episodes(policy, episodes, eval_seed, adversary=lambda obs0: policy(obs0))
+    path = results / 'clean_seed0.json'
+    results.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps({
+        'method': 'clean', 'seed': 0, 'victims': str(victims), 'config': {'wall_time_s': None},
+        'eval_episodes': episodes, 'eval_seed': eval_seed, 'summary': evaluate.summarise(metrics),
+        'per_episode': {k: np.asarray(v).tolist() for k, v in metrics.items()}, 'curve': [],
+    }, indent=1) + '\n')
+    return path
 
 
 def load(results: Path) -> dict[str, list[dict]]:
@@ -168,9 +185,16 @@ def main(argv: list[str] | None = None) -> int:
     run_parser.add_argument('--results', type=Path, default=RESULTS)
     report_parser = sub.add_parser('report', help='rebuild report.md/.json and learning_curves.png')
     report_parser.add_argument('--results', type=Path, default=RESULTS)
+    clean_parser = sub.add_parser('clean', help='evaluate the no-attack reference (robot 0 runs the victim policy)')
+    clean_parser.add_argument('--results', type=Path, default=RESULTS)
+    clean_parser.add_argument('--victims', type=Path, default=Path('policies/victim'))
+    clean_parser.add_argument('--episodes', type=int, default=32)
+    clean_parser.add_argument('--eval-seed', type=int, default=20_000, help='the attack runs\' evaluation seed')
     args = parser.parse_args(argv)
     if args.command == 'run':
         run(args.methods, args.seeds, args.results, extra, args.tag)
+    if args.command == 'clean':
+        clean_reference(args.results, args.victims, args.episodes, args.eval_seed)
     print(report(args.results))
     return 0
 
