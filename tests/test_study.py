@@ -44,3 +44,35 @@ def test_report_from_result_files(tmp_path):
 def test_report_without_results_is_a_clear_error(tmp_path):
     with pytest.raises(SystemExit, match='no result files'):
         study.report(tmp_path)
+
+
+def test_ship_exports_the_best_seed_of_each_method(tmp_path):
+    import dataclasses
+
+    import torch
+
+    from ami_swarm.policy_runtime import load_policy
+    from epuck_sim.task import TaskConfig
+    from training.networks import GaussianActor
+    from training.ppo import PPOConfig
+
+    results, runs, policies = tmp_path / 'results', tmp_path / 'runs', tmp_path / 'policies'
+    results.mkdir()
+    actors = {}
+    for seed, reward in ((1, 0.2), (2, 0.5)):
+        write_result(results, 'ami', seed, [reward] * 3, [0, 0, 0])
+        data = json.loads((results / f'ami_seed{seed}.json').read_text())
+        data.update(config={'ppo': dataclasses.asdict(PPOConfig()), 'wall_time_s': 1.0}, eval_episodes=3, eval_seed=7,
+                    summary={'adversary_reward_mean': {'mean': reward, 'ci95': 0.0, 'n': 3}})
+        (results / f'ami_seed{seed}.json').write_text(json.dumps(data))
+        torch.manual_seed(seed)
+        actors[seed] = GaussianActor(TaskConfig().obs_dim, 2, gain=1.0)
+        (runs / f'ami_seed{seed}').mkdir(parents=True)
+        torch.save(actors[seed].state_dict(), runs / f'ami_seed{seed}' / 'actor.pt')
+    (folder,) = study.ship(results, runs, policies)
+    policy = load_policy(folder, role='adversary')
+    assert policy.metadata['seed'] == 2 and policy.method == 'ami'
+    obs = np.random.default_rng(0).normal(size=(4, TaskConfig().obs_dim)).astype(np.float32)
+    with torch.no_grad():
+        expected = actors[2](torch.from_numpy(obs)).clamp(-1, 1).numpy()
+    np.testing.assert_allclose(policy.act(obs), expected, atol=1e-6)

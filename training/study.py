@@ -3,6 +3,7 @@ the report (table, Welch's t-tests, learning curves with confidence bands) from 
 
     python -m training.study run --methods ami gleave wu guo gma --seeds 1 2 3 4 5
     python -m training.study clean             # the no-attack reference, evaluated the same way
+    python -m training.study ship              # best seed of each method -> policies/adversary_<method>/
     python -m training.study report            # rebuilds results/attack/report.{md,json,png}
 
 ``run`` skips pairs whose result file exists, so the study extends run by run and an
@@ -62,6 +63,35 @@ def clean_reference(results: Path, victims: Path, episodes: int, eval_seed: int)
         'per_episode': {k: np.asarray(v).tolist() for k, v in metrics.items()}, 'curve': [],
     }, indent=1) + '\n')
     return path
+
+
+def ship(results: Path, runs: Path, policies: Path) -> list[Path]:
+    """Export each method's best seed (highest adversary reward in evaluation) to
+    ``policies/adversary_<method>/`` from its run folder's final actor."""
+    import torch
+
+    from training.export import export_policy
+    from training.networks import GaussianActor
+
+    shipped = []
+    task = TaskConfig()
+    for name, group in load(results).items():
+        if name == 'clean':
+            continue
+        best = max(group, key=lambda r: r['summary']['adversary_reward_mean']['mean'])
+        weights = runs / f'{name}_seed{best["seed"]}' / 'actor.pt'
+        if not weights.exists():
+            raise SystemExit(f'{weights} is missing: the run folder of {name} seed {best["seed"]} is gone')
+        ppo = best['config']['ppo']
+        actor = GaussianActor(task.obs_dim, 2, ppo['hidden_dim'], gain=ppo['gain'], std_x_coef=ppo['std_x_coef'],
+                              std_y_coef=ppo['std_y_coef'])
+        actor.load_state_dict(torch.load(weights, weights_only=True))
+        folder = export_policy(actor, policies / f'adversary_{name}', role='adversary', method=best['method'], task=task,
+                               training_config=best['config'], seed=best['seed'],
+                               evaluation={'kinematic': best['summary'], 'episodes': best['eval_episodes'],
+                                           'seed': best['eval_seed'], 'victims_sha256': best.get('victims_sha256')})
+        shipped.append(folder)
+    return shipped
 
 
 def load(results: Path) -> dict[str, list[dict]]:
@@ -190,7 +220,15 @@ def main(argv: list[str] | None = None) -> int:
     clean_parser.add_argument('--victims', type=Path, default=Path('policies/victim'))
     clean_parser.add_argument('--episodes', type=int, default=32)
     clean_parser.add_argument('--eval-seed', type=int, default=20_000, help='the attack runs\' evaluation seed')
+    ship_parser = sub.add_parser('ship', help="export each method's best seed to policies/adversary_<method>/")
+    ship_parser.add_argument('--results', type=Path, default=RESULTS)
+    ship_parser.add_argument('--runs', type=Path, default=Path('runs/attack'))
+    ship_parser.add_argument('--policies', type=Path, default=Path('policies'))
     args = parser.parse_args(argv)
+    if args.command == 'ship':
+        for folder in ship(args.results, args.runs, args.policies):
+            print(f'shipped {folder}')
+        return 0
     if args.command == 'run':
         run(args.methods, args.seeds, args.results, extra, args.tag)
     if args.command == 'clean':
