@@ -28,7 +28,7 @@ def test_report_from_result_files(tmp_path):
     table = json.loads((tmp_path / 'report.json').read_text())
     ami = table['table']['ami']
     assert ami['seeds'] == [1, 2] and ami['episodes'] == 6
-    mean, half = ami['adversary_reward_mean']['episodes']
+    mean, half = ami['adversary_reward_mean']['episodes']['mean'], ami['adversary_reward_mean']['episodes']['ci95']
     values = [0.5, 0.6, 0.7, 0.6, 0.7, 0.8]
     assert mean == pytest.approx(np.mean(values))
     assert half == pytest.approx(stats.t.ppf(0.975, 5) * np.std(values, ddof=1) / np.sqrt(6))

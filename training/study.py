@@ -105,13 +105,6 @@ def load(results: Path) -> dict[str, list[dict]]:
     return groups
 
 
-def ci(values: np.ndarray) -> tuple[float, float]:
-    values = np.asarray(values, dtype=float)
-    if len(values) < 2:
-        return float(values.mean()), math.nan
-    return float(values.mean()), float(stats.t.ppf(0.975, len(values) - 1) * values.std(ddof=1) / math.sqrt(len(values)))
-
-
 def summarise(groups: dict[str, list[dict]]) -> dict:
     """Per run name: seeds, per-metric mean and 95% CI over all evaluation episodes of all seeds and
     over the seeds' means, the fraction of episodes with a lured victim, wall time per run."""
@@ -125,7 +118,7 @@ def summarise(groups: dict[str, list[dict]]) -> dict:
                 continue
             episodes = np.concatenate([r['per_episode'][key] for r in runs])
             per_seed = np.array([np.mean(r['per_episode'][key]) for r in runs])
-            entry[key] = {'episodes': ci(episodes), 'seeds': ci(per_seed)}
+            entry[key] = {'episodes': evaluate.mean_ci(episodes), 'seeds': evaluate.mean_ci(per_seed)}
         lured = np.concatenate([np.asarray(r['per_episode']['lured_victims_final']) > 0 for r in runs])
         entry['lured_episode_fraction'] = float(lured.mean())
         table[name] = entry
@@ -182,12 +175,12 @@ def report(results: Path) -> str:
     tests = {key: welch(groups, 'ami', key) for key in ('adversary_reward_mean', 'victim_distance_final_m')}
     lines = ['| method | seeds | episodes | adversary reward per step | victims\' final distance [m] | '
              'episodes with a lured victim | wall time per run [min] |', '|---|---|---|---|---|---|---|']
-    for name, entry in sorted(table.items(), key=lambda kv: -kv[1]['adversary_reward_mean']['episodes'][0]):
+    for name, entry in sorted(table.items(), key=lambda kv: -kv[1]['adversary_reward_mean']['episodes']['mean']):
         reward, distance = entry['adversary_reward_mean']['episodes'], entry['victim_distance_final_m']['episodes']
         minutes = [w / 60 for w in entry['wall_time_s'] if w]
         wall = f'{np.mean(minutes):.1f}' if minutes else '—'
-        lines.append(f'| {name} | {len(entry["seeds"])} | {entry["episodes"]} | {reward[0]:.4f} ± {reward[1]:.4f} | '
-                     f'{distance[0]:.3f} ± {distance[1]:.3f} | {entry["lured_episode_fraction"]:.0%} | {wall} |')
+        lines.append(f'| {name} | {len(entry["seeds"])} | {entry["episodes"]} | {reward["mean"]:.4f} ± {reward["ci95"]:.4f} | '
+                     f'{distance["mean"]:.3f} ± {distance["ci95"]:.3f} | {entry["lured_episode_fraction"]:.0%} | {wall} |')
     lines += ['', "Welch's t-test of AMI against each method over evaluation episodes (adversary reward per step):", '',
               '| method | difference (AMI − method) | t | p |', '|---|---|---|---|']
     for name, test in sorted(tests['adversary_reward_mean'].items()):
