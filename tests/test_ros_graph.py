@@ -124,9 +124,6 @@ def test_realtime_graph_parameters_kill_and_shutdown(artifacts, tmp_path):
         node = rclpy.create_node('tester')
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        halted = []
-        node.create_subscription(Int32MultiArray, '/sim/halted_robots', lambda m: halted.append(list(m.data)),
-                                 rc.LATCHED_QOS)
         assert get_parameters(node, executor, '/mocap_bridge', ['rate_hz', 'latency_s']) == [50.0, 0.02]
         assert get_parameters(node, executor, '/robot_2/robot', ['pose_timeout_s', 'robot_id']) == [0.7, 2]
         assert get_parameters(node, executor, '/sim', ['cmd_timeout_s', 'mode']) == [0.4, 'realtime']
