@@ -196,3 +196,22 @@ def test_social_influence_is_zero_without_influence_and_positive_with_it():
     assert float(social_influence_reward(torch.zeros(1000, 2, 2), same, std).mean()) == pytest.approx(0.0, abs=1e-5)
     spread = torch.tensor([-1.0, 0.0, 1.0]).reshape(3, 1, 1, 1).expand(3, 1000, 2, 2)
     assert float(social_influence_reward(torch.ones(1000, 2, 2), spread, std).mean()) > 1.0
+
+
+def test_an_interrupted_attack_run_resumes_where_it_stopped(victim_folder, tmp_path):
+    """AMI (the method with the most state): 1 iteration + resume to 3 equals 3 uninterrupted."""
+    def run(run_dir, steps, *extra):
+        cmd = [sys.executable, '-m', 'training.train_attack', '--method', 'ami', '--victims', str(victim_folder),
+               '--run-dir', str(run_dir), *SMOKE, '--total-env-steps', str(steps), *extra]
+        out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        assert out.returncode == 0, out.stderr[-3000:]
+        return torch.load(run_dir / 'checkpoint.pt', weights_only=True)
+
+    full = run(tmp_path / 'full', 300)
+    run(tmp_path / 'cut', 100)
+    cut = run(tmp_path / 'cut', 300, '--resume')
+    assert cut['iteration'] == full['iteration'] == 2
+    for group in ('agent', 'method'):
+        for name, module in full[group].items():
+            if isinstance(module, dict) and 'state' not in module:  # network weights (optimisers skipped)
+                assert all(torch.equal(module[k], cut[group][name][k]) for k in module), (group, name)

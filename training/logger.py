@@ -45,17 +45,12 @@ class MetricsLog:
             self.record(row)
 
 
-def plot_curves(rows: list[dict[str, float]], panels: list[tuple[str, str]], path: Path, title: str,
-                references: dict[str, dict[str, float]] | None = None) -> None:
-    """One panel per (metric key, axis label) against env steps; optional horizontal references."""
+def plot_curves(rows: list[dict[str, float]], panels: list[tuple[str, str]], path: Path, title: str) -> None:
+    """One panel per (metric key, axis label) against env steps."""
     figure, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 4), squeeze=False)
     steps = [row['global_step'] for row in rows]
     for axis, (key, label) in zip(axes[0], panels):
         axis.plot(steps, [row[key] for row in rows], label='training')
-        for name, values in (references or {}).items():
-            if key in values:
-                axis.axhline(values[key], linestyle='--', linewidth=1, color='grey' if name == 'random' else 'green',
-                             label=name)
         axis.set_xlabel('env steps (one arena, one 0.1 s control step)')
         axis.set_ylabel(label)
         axis.grid(alpha=0.3)
