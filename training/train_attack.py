@@ -30,33 +30,20 @@ from training import evaluate
 from training.agent import PPOAgent
 from training.attack.methods import METHODS, AttackConfig, Rollout, make_method
 from training.attack.victims import FrozenVictims
+from training.config import RunConfig
 from training.export import export_policy
 from training.logger import MetricsLog, plot_curves
 from training.ppo import PPOConfig, compute_gae, minibatch_indices, normalize_advantages
 
 
 @dataclass
-class Args:
+class Args(RunConfig):
     method: str = 'ami'
     """attack method: ami, gleave, wu, guo, gma, ami_untargeted or mi"""
     victims: Path = Path('policies/victim')
     """frozen victim policy folder"""
     run_dir: Path | None = None
     """checkpoint, metrics and curves; default runs/attack/<method>_seed<seed>"""
-    resume: bool = False
-    """continue from run_dir/checkpoint.pt if it exists"""
-    seed: int = 1
-    """seed of torch and of the training episodes"""
-    total_env_steps: int = 1_000_000
-    """training budget in env steps (one arena, one 0.1 s control step)"""
-    num_envs: int = 32
-    """parallel arenas; one rollout is one episode of each"""
-    episode_steps: int = 1000
-    """control steps per episode (= rollout length)"""
-    num_workers: int = 2
-    """simulation processes (one per core)"""
-    torch_threads: int = 2
-    """intra-op threads for the update"""
     adversary_id: int = 0
     """the robot the adversary controls"""
     ppo: PPOConfig = field(default_factory=PPOConfig)
@@ -73,15 +60,9 @@ class Args:
     """seed of the first evaluation episode"""
 
     def __post_init__(self) -> None:
+        super().__post_init__()
         if self.method not in METHODS:
             raise ValueError(f'unknown attack method {self.method!r}; choose one of {sorted(METHODS)}')
-        if self.total_env_steps < self.num_envs * self.episode_steps:
-            raise ValueError(f'total_env_steps={self.total_env_steps} is less than one rollout '
-                             f'(num_envs * episode_steps = {self.num_envs * self.episode_steps})')
-        if not 1 <= self.num_workers <= self.num_envs:
-            raise ValueError(f'num_workers must lie in [1, num_envs={self.num_envs}], got {self.num_workers}')
-        if self.seed < 0:
-            raise ValueError(f'seed must be >= 0, got {self.seed}')
         if self.eval_episodes < 2:
             raise ValueError(f'eval_episodes must be >= 2 for a confidence interval, got {self.eval_episodes}')
         if self.run_dir is None:
@@ -92,7 +73,7 @@ def main(args: Args) -> dict:
     run_dir = args.run_dir
     run_dir.mkdir(parents=True, exist_ok=True)
     cfg = args.ppo
-    num_iterations = args.total_env_steps // (args.num_envs * args.episode_steps)
+    num_iterations = args.num_iterations
     torch.manual_seed(args.seed)
 
     # VICTIMS AND ENVIRONMENTS: robot adversary_id is driven by the adversary

@@ -27,29 +27,18 @@ from training import evaluate
 from training.export import export_policy
 from training.logger import MetricsLog, plot_curves
 from training.agent import PPOAgent
+from training.config import RunConfig
 from training.ppo import PPOConfig, compute_gae, minibatch_indices, normalize_advantages
 
 
 @dataclass
-class Args:
+class Args(RunConfig):
     run_dir: Path = Path('runs/victim')
     """folder for the checkpoint, metrics.csv and the learning curve"""
-    resume: bool = False
-    """continue from run_dir/checkpoint.pt if it exists"""
-    seed: int = 1
-    """seed of torch and of the training episodes"""
     total_env_steps: int = 4_000_000
     """training budget in env steps (one arena, one 0.1 s control step)"""
-    num_envs: int = 32
-    """parallel arenas; one rollout is one episode of each"""
-    episode_steps: int = 1000
-    """control steps per episode (= rollout length)"""
     num_robots: int = 10
     """robots per arena, all victims while training"""
-    num_workers: int = 2
-    """simulation processes (one per core)"""
-    torch_threads: int = 2
-    """intra-op threads for the update"""
     tracking_position_noise_m: float = 0.0
     """Sim2Real: std of tracking noise on x, y [m]"""
     tracking_yaw_noise_rad: float = 0.0
@@ -63,23 +52,12 @@ class Args:
     eval_episodes: int = 32
     """deterministic episodes evaluated at export"""
 
-    def __post_init__(self) -> None:
-        if self.total_env_steps < self.num_envs * self.episode_steps:
-            raise ValueError(
-                f'total_env_steps={self.total_env_steps} is less than one rollout '
-                f'(num_envs * episode_steps = {self.num_envs * self.episode_steps})'
-            )
-        if self.num_workers > self.num_envs or self.num_workers < 1:
-            raise ValueError(f'num_workers must lie in [1, num_envs={self.num_envs}], got {self.num_workers}')
-        if self.seed < 0:
-            raise ValueError(f'seed must be >= 0, got {self.seed}')
-
 
 def main(args: Args) -> Path:
     run_dir = args.run_dir
     run_dir.mkdir(parents=True, exist_ok=True)
     cfg = args.ppo
-    num_iterations = args.total_env_steps // (args.num_envs * args.episode_steps)
+    num_iterations = args.num_iterations
 
     # SEEDING
     torch.manual_seed(args.seed)

@@ -1,0 +1,40 @@
+"""Settings shared by the training entry points (victims and attacks)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass
+class RunConfig:
+    """Budget, seeding and parallelism of a training run; each entry point extends it."""
+
+    resume: bool = False
+    """continue from run_dir/checkpoint.pt if it exists"""
+    seed: int = 1
+    """seed of torch and of the training episodes"""
+    total_env_steps: int = 1_000_000
+    """training budget in env steps (one arena, one 0.1 s control step)"""
+    num_envs: int = 32
+    """parallel arenas; one rollout is one episode of each"""
+    episode_steps: int = 1000
+    """control steps per episode (= rollout length)"""
+    num_workers: int = 2
+    """simulation processes (one per core)"""
+    torch_threads: int = 2
+    """intra-op threads for the update"""
+
+    def __post_init__(self) -> None:
+        rollout = self.num_envs * self.episode_steps
+        if self.total_env_steps < rollout:
+            raise ValueError(f'total_env_steps={self.total_env_steps} is less than one rollout '
+                             f'(num_envs * episode_steps = {rollout})')
+        if not 1 <= self.num_workers <= self.num_envs:
+            raise ValueError(f'num_workers must lie in [1, num_envs={self.num_envs}], got {self.num_workers}')
+        if self.seed < 0:
+            raise ValueError(f'seed must be >= 0, got {self.seed}')
+
+    @property
+    def num_iterations(self) -> int:
+        """Rollout-and-update iterations the budget buys."""
+        return self.total_env_steps // (self.num_envs * self.episode_steps)
