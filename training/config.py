@@ -34,6 +34,11 @@ class RunConfig:
         if self.seed < 0:
             raise ValueError(f'seed must be >= 0, got {self.seed}')
 
+    def episode_seed(self, iteration: int) -> int:
+        """Seed of the first arena's episode in ``iteration`` (arena k adds k), so a resumed run
+        replays the same episodes."""
+        return self.seed * 1_000_000 + iteration * self.num_envs
+
     @property
     def num_iterations(self) -> int:
         """Rollout-and-update iterations the budget buys."""

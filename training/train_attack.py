@@ -111,7 +111,7 @@ def main(args: Args) -> dict:
         started = time.perf_counter()
         torch.set_num_threads(1)
         # ROLLOUT: victims sample, the adversary acts on its own observation only
-        obs = torch.from_numpy(env.reset(seed=args.seed * 1_000_000 + iteration * E))
+        obs = torch.from_numpy(env.reset(seed=args.episode_seed(iteration)))
         state = torch.from_numpy(env.state())
         buf = {k: [] for k in ('obs', 'state', 'next_state', 'joint', 'logp', 'mean', 'values', 'r_adv', 'r_vic', 'dones')}
         extras: dict[str, list] = {}

@@ -106,7 +106,7 @@ def main(args: Args) -> Path:
         # ROLLOUT: the shared actor samples every robot's action (one torch thread, so the
         # simulation workers keep the other core)
         torch.set_num_threads(1)
-        obs = torch.from_numpy(env.reset(seed=args.seed * 1_000_000 + iteration * E))
+        obs = torch.from_numpy(env.reset(seed=args.episode_seed(iteration)))
         state = torch.from_numpy(env.state())
         distance_sum = 0.0
         for t in range(T):
