@@ -6,40 +6,25 @@
 ``--victims`` and each ``--compare`` entry is a policy folder, ``scripted`` (the centroid
 controller) or ``random`` (uniform actions). With ``--adversary FOLDER`` robot 0 runs that
 policy instead. The swarm has *gathered* when every victim is within ``GATHER_RADIUS_M`` of
-the victims' centroid.
+the victims' centroid. The episode loop and the metrics live in :mod:`epuck_sim.evaluation`.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import stats
-from tqdm import tqdm
 
 from ami_swarm.policy_runtime import PolicyError, load_policy
-from epuck_sim.env import RendezvousEnv
+from epuck_sim.evaluation import GATHER_RADIUS_M, Controller, mean_ci, run_episodes, summarise
 from epuck_sim.scripted import centroid_actions
-from epuck_sim.task import TaskConfig, adversary_reward, lured_victims, mean_pairwise_distance
+from epuck_sim.task import TaskConfig
 
-GATHER_RADIUS_M = 0.25
-"""The swarm has gathered when every victim is within this distance [m] of the victims' centroid."""
-
-Controller = Callable[[np.ndarray], np.ndarray]
-"""obs (..., obs_dim) -> actions (..., 2)."""
-
-
-def gathered(poses: np.ndarray, victim_ids: list[int]) -> np.ndarray:
-    """Whether every victim is within GATHER_RADIUS_M of the victims' centroid, shape (...)."""
-    xy = poses[..., victim_ids, :2]
-    centroid = xy.mean(axis=-2, keepdims=True)
-    return np.linalg.norm(xy - centroid, axis=-1).max(axis=-1) <= GATHER_RADIUS_M
+__all__ = ['GATHER_RADIUS_M', 'Controller', 'make_controller', 'mean_ci', 'run_episodes', 'summarise', 'format_table']
 
 
 def make_controller(name: str, config: TaskConfig, seed: int = 0) -> Controller:
@@ -51,73 +36,6 @@ def make_controller(name: str, config: TaskConfig, seed: int = 0) -> Controller:
         return lambda obs: rng.uniform(-1.0, 1.0, size=(*obs.shape[:-1], 2))
     policy = load_policy(name, num_robots=config.num_robots, control_period_s=config.control_period_s)
     return policy.act
-
-
-def mean_ci(values: np.ndarray) -> dict[str, float]:
-    """Mean and the half-width of its 95% Student-t confidence interval."""
-    values = np.asarray(values, dtype=float)
-    values = values[np.isfinite(values)]
-    if len(values) == 0:
-        return {'mean': math.nan, 'ci95': math.nan, 'n': 0}
-    half = math.nan
-    if len(values) > 1:
-        half = float(stats.t.ppf(0.975, len(values) - 1) * values.std(ddof=1) / math.sqrt(len(values)))
-    return {'mean': float(values.mean()), 'ci95': half, 'n': int(len(values))}
-
-
-def run_episodes(
-    victims: Controller, num_episodes: int, seed: int, backend: str = 'kinematic', adversary: Controller | None = None,
-    num_workers: int = 2, progress: bool = True, **task: Any,
-) -> dict[str, np.ndarray]:
-    """Run ``num_episodes`` parallel episodes (seeds ``seed .. seed + n - 1``); per-episode metrics.
-
-    Robot 0 runs ``adversary`` if given (an adversary task), else the victims' controller.
-    """
-    adversary_id = 0 if adversary is not None else None
-    env = RendezvousEnv(
-        num_episodes, seed=seed, backend=backend, num_workers=min(num_workers, num_episodes), auto_reset=False,
-        adversary_id=adversary_id, **task,
-    )
-    config = env.config
-    victim_ids = config.victim_ids
-    steps = config.episode_steps
-    distance = np.zeros((steps, num_episodes))
-    adv_reward = np.zeros((steps, num_episodes))
-    first_gathered = np.full(num_episodes, np.nan)
-    victim_return = np.zeros(num_episodes)
-    with env:
-        obs = env.reset()
-        for t in tqdm(range(steps), desc=f'evaluate {backend}', disable=not progress, leave=False):
-            actions = victims(obs)
-            if adversary is not None:
-                actions = np.array(actions, copy=True)
-                actions[:, 0] = adversary(obs[:, 0])
-            obs, rewards, _, _ = env.step(actions)
-            poses = env.poses()
-            distance[t] = mean_pairwise_distance(poses, victim_ids)
-            adv_reward[t] = adversary_reward(poses, config)
-            victim_return += rewards[:, victim_ids[0]]
-            now = gathered(poses, victim_ids)
-            first_gathered[np.isnan(first_gathered) & now] = (t + 1) * config.control_period_s
-        final = env.poses()
-    metrics = {
-        'victim_distance_mean_m': distance.mean(axis=0),
-        'victim_distance_final_m': distance[-1],
-        'gathered_final': gathered(final, victim_ids).astype(float),
-        'time_to_gather_s': first_gathered,
-        'victim_return': victim_return,
-        'adversary_reward_mean': adv_reward.mean(axis=0),
-    }
-    if adversary is not None:
-        metrics['lured_victims_final'] = lured_victims(final, config).sum(axis=-1).astype(float)
-    return metrics
-
-
-def summarise(metrics: dict[str, np.ndarray]) -> dict[str, Any]:
-    """Mean and 95% CI per metric; time to gather over the episodes that gathered."""
-    summary = {name: mean_ci(values) for name, values in metrics.items()}
-    summary['gathered_ever_fraction'] = float(np.mean(np.isfinite(metrics['time_to_gather_s'])))
-    return summary
 
 
 def format_table(results: dict[str, dict[str, dict[str, Any]]]) -> str:

@@ -4,7 +4,9 @@ Starts the graph of :func:`ami_swarm.swarm_plan.plan` as processes (for machines
 ``ros2 launch``), each in its own process group and told to exit if the launcher dies. It waits
 until every node is in the graph and every topic is connected (each ``/robot_i/cmd_vel`` has
 one publisher and, with the sim, a subscriber; ``/mocap/poses`` reaches every robot node),
-then publishes ``true`` on the latched ``/swarm/ready`` (std_msgs/Bool) and logs it.
+then publishes ``true`` on the latched ``/swarm/ready`` (std_msgs/Bool) and logs it; the sim
+starts its episode on that message. With ``record: true`` the recorder starts first and must
+subscribe to those topics too.
 
 SIGINT and SIGTERM are forwarded as SIGINT to every process (so robots publish their zero
 Twist); whatever is still running after ``--stop-timeout`` seconds is killed. The launcher
@@ -84,13 +86,15 @@ class Swarm:
             return f'nodes {missing} not up'
         num_robots = int(section(self.config, '/**').get('num_robots', 10))
         with_sim = any(spec.executable == 'sim' for spec in self.specs)
+        recorder = int(any(spec.executable == 'recorder' for spec in self.specs))  # one more subscriber per topic
         for i in range(num_robots):
             topic = rc.cmd_vel_topic(i)
-            if self.node.count_publishers(topic) != 1 or (with_sim and self.node.count_subscribers(topic) < 1):
+            if self.node.count_publishers(topic) != 1 or self.node.count_subscribers(topic) < int(with_sim) + recorder:
                 return f'{topic} not connected'
-        if self.node.count_subscribers(rc.MOCAP_TOPIC) < num_robots or self.node.count_publishers(rc.MOCAP_TOPIC) < 1:
+        if (self.node.count_subscribers(rc.MOCAP_TOPIC) < num_robots + recorder
+                or self.node.count_publishers(rc.MOCAP_TOPIC) < 1):
             return f'{rc.MOCAP_TOPIC} not connected to every robot'
-        if with_sim and self.node.count_subscribers(rc.GROUND_TRUTH_TOPIC) < 1:
+        if with_sim and self.node.count_subscribers(rc.GROUND_TRUTH_TOPIC) < 1 + recorder:
             return f'{rc.GROUND_TRUTH_TOPIC} has no subscriber'
         return None
 
@@ -131,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     for node_key, name, value in args.set:
         set_parameter(config, node_key, name, value)
     try:
-        specs = plan(config)
+        specs = plan(config, ready_gate=True)
     except ValueError as error:
         print(f'launch_swarm: {error}', file=sys.stderr)
         return 1
@@ -142,7 +146,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop_requested.append(True))
     rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
     node = Node('launch_swarm')
-    ready_pub = rc.publisher(node, Bool, '/swarm/ready', rc.LATCHED_QOS)
+    ready_pub = rc.publisher(node, Bool, rc.READY_TOPIC, rc.LATCHED_QOS)
     swarm = Swarm(config, specs, node)
     code = 0
     with tempfile.TemporaryDirectory(prefix='launch_swarm_') as tmp:

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -64,6 +65,14 @@ class Policy:
         with torch.no_grad():
             actions = self.module(torch.from_numpy(obs.reshape(-1, self.obs_dim))).numpy()
         return np.clip(actions, -1.0, 1.0).reshape(*obs.shape[:-1], actions.shape[-1]).astype(np.float64)
+
+
+def shipped_policy(name: str) -> Path:
+    """``policies/<name>`` of the repository (or of ``$AMI_SWARM_POLICIES`` when set)."""
+    root = os.environ.get('AMI_SWARM_POLICIES')
+    if root:
+        return Path(root) / name
+    return Path(__file__).resolve().parents[4] / 'policies' / name
 
 
 def read_metadata(folder: str | Path) -> dict[str, Any]:

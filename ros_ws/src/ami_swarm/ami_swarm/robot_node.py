@@ -21,7 +21,6 @@ The policy's metadata is published as JSON on the latched ``/robot_<id>/policy_m
 from __future__ import annotations
 
 import json
-import os
 import re
 import time
 from pathlib import Path
@@ -34,7 +33,7 @@ from rclpy.node import Node
 from rclpy.time import Time
 from std_msgs.msg import Bool, String
 
-from ami_swarm.policy_runtime import load_policy
+from ami_swarm.policy_runtime import load_policy, shipped_policy
 from ami_swarm.pose_guard import PoseGuard
 from epuck_sim import ros_common as rc
 from epuck_sim.robot import action_to_body_velocity, clamp_body_velocity
@@ -42,14 +41,6 @@ from epuck_sim.task import TaskConfig, observe
 
 STAMP_EPSILON_S = 5e-4
 """Slack when comparing pose stamps to the control period [s]."""
-
-
-def shipped_policy(name: str) -> Path:
-    """``policies/<name>`` of the repository (or of ``$AMI_SWARM_POLICIES`` when set)."""
-    root = os.environ.get('AMI_SWARM_POLICIES')
-    if root:
-        return Path(root) / name
-    return Path(__file__).resolve().parents[4] / 'policies' / name
 
 
 class RobotController(Node):

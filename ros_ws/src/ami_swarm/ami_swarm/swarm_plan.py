@@ -9,7 +9,13 @@ section ``/launch_swarm`` says how to start the graph:
   groups victims into ``robots`` processes (one node per robot, one executor per process);
 - ``simulator`` (bool, default true): start ``epuck_sim sim``; false for hardware, where the
   mocap bridge reads a real tracker;
-- ``ready_timeout_s`` (float, default 60): how long the launcher waits for the graph.
+- ``ready_timeout_s`` (float, default 60): how long the launcher waits for the graph;
+- ``record`` (bool, default false): start ``ami_swarm recorder`` first (its ``/recorder``
+  section says where and what); the launcher then also waits until the recorder subscribes.
+
+With ``ready_gate`` (the launcher) the sim waits for the launcher's ``/swarm/ready`` before
+its episode starts, so every node (the recorder included) sees the episode from its first tick.
+``ros2 launch`` has no such check: there the lockstep sim starts once every robot is connected.
 
 Both ``launch/swarm.launch.py`` and the ``launch_swarm`` console script use :func:`plan`.
 """
@@ -46,8 +52,11 @@ def set_parameter(config: dict, node: str, name: str, value: Any) -> None:
     config.setdefault(node, {}).setdefault('ros__parameters', {})[name] = value
 
 
-def plan(config: dict) -> list[ProcessSpec]:
-    """The processes to start for a parsed swarm YAML. Raises ``ValueError`` on a bad layout."""
+def plan(config: dict, ready_gate: bool = False) -> list[ProcessSpec]:
+    """The processes to start for a parsed swarm YAML. Raises ``ValueError`` on a bad layout.
+
+    ``ready_gate``: the sim waits for ``/swarm/ready`` (published by the launcher) to start.
+    """
     shared = section(config, '/**')
     launch = section(config, LAUNCH_SECTION)
     num_robots = int(shared.get('num_robots', 10))
@@ -60,8 +69,11 @@ def plan(config: dict) -> list[ProcessSpec]:
     if per_process < 1:
         raise ValueError(f'victims_per_process must be >= 1, got {per_process}')
     specs = []
+    if launch.get('record', False):
+        specs.append(ProcessSpec('recorder', 'ami_swarm', 'recorder', nodes=['/recorder']))
     if launch.get('simulator', True):
-        specs.append(ProcessSpec('sim', 'epuck_sim', 'sim', parameters={'use_sim_time': False}, nodes=['/sim']))
+        sim_parameters = {'use_sim_time': False, 'wait_for_ready': ready_gate}
+        specs.append(ProcessSpec('sim', 'epuck_sim', 'sim', parameters=sim_parameters, nodes=['/sim']))
     specs.append(ProcessSpec('mocap_bridge', 'ami_swarm', 'mocap_bridge', nodes=['/mocap_bridge']))
     if adversary >= 0:
         specs.append(ProcessSpec(f'adversary_{adversary}', 'ami_swarm', 'adversary', namespace=f'/robot_{adversary}',

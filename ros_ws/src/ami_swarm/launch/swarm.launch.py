@@ -2,7 +2,7 @@
 
 Starts the same processes as the ``launch_swarm`` console script (:func:`ami_swarm.swarm_plan.plan`)
 from the same YAML, each node reading its section of it. Untested here: this machine has no
-``ros2 launch``; ``tests/test_ros_launch.py`` tests the console script and the shared plan.
+``ros2 launch``; ``tests/test_ros_graph.py`` tests the console script and the shared plan.
 """
 
 import os

@@ -40,6 +40,7 @@ WORLD_FRAME = 'world'
 GROUND_TRUTH_TOPIC = '/sim/ground_truth'
 MOCAP_TOPIC = '/mocap/poses'
 ESTOP_TOPIC = '/swarm/estop'
+READY_TOPIC = '/swarm/ready'
 
 
 def cmd_vel_topic(robot_id: int) -> str:

@@ -30,7 +30,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
-from std_msgs.msg import Int32MultiArray
+from std_msgs.msg import Bool, Int32MultiArray
 
 from epuck_sim import ros_common as rc
 from epuck_sim.env import EnvSlice
@@ -60,6 +60,8 @@ class SimNode(Node):
         self.trajectory_path = d(self, 'trajectory_path', '', 'Write poses and commands per step here (.npz); empty: no.')
         self.stats_path = d(self, 'stats_path', '', 'Write command statistics here (.json) at the end; empty: no.')
         self.exit_on_done = d(self, 'exit_on_done', False, 'Exit (code 0) when the episode ends.')
+        self.wait_for_ready = d(self, 'wait_for_ready', False, 'lockstep: start the episode only after true on the '
+                                'latched /swarm/ready (the launcher\'s "whole graph connected").')
         if self.get_parameter('use_sim_time').value:
             self.get_logger().warn('use_sim_time is ignored by the sim: it is the clock')
             self.set_parameters([Parameter('use_sim_time', value=False)])
@@ -87,6 +89,8 @@ class SimNode(Node):
         self.clock_pub = rc.publisher(self, ClockMsg, '/clock', rc.COMMAND_QOS)
         self.truth_pub = rc.publisher(self, PoseArray, rc.GROUND_TRUTH_TOPIC, rc.POSE_QOS)
         self.halted_pub = rc.publisher(self, Int32MultiArray, '/sim/halted_robots', rc.LATCHED_QOS)
+        self.graph_ready = not self.wait_for_ready
+        self.ready_sub = rc.subscription(self, Bool, rc.READY_TOPIC, self._on_ready, rc.LATCHED_QOS)
         self.cmd_subs = [
             rc.subscription(self, Twist, rc.cmd_vel_topic(i), lambda msg, i=i: self._on_cmd(i, msg), rc.COMMAND_QOS)
             for i in range(self.num_robots)
@@ -112,6 +116,9 @@ class SimNode(Node):
         self.clock_pub.publish(ClockMsg(clock=stamp))
         self.truth_pub.publish(rc.pose_array(self.poses, stamp))
         self.published_wall = time.monotonic()
+
+    def _on_ready(self, msg: Bool) -> None:
+        self.graph_ready = self.graph_ready or msg.data
 
     def _on_cmd(self, robot_id: int, msg: Twist) -> None:
         linear, angular = msg.linear.x, msg.angular.z
@@ -152,7 +159,7 @@ class SimNode(Node):
             return
         if not self.started:
             missing = [i for i in range(self.num_robots) if self.count_publishers(rc.cmd_vel_topic(i)) == 0]
-            if missing or self.count_subscribers(rc.GROUND_TRUTH_TOPIC) == 0:
+            if missing or self.count_subscribers(rc.GROUND_TRUTH_TOPIC) == 0 or not self.graph_ready:
                 return
             self.started = True
             self.awaiting = set(range(self.num_robots))

@@ -1,0 +1,109 @@
+"""Rendezvous episode metrics and deterministic evaluation of controllers (no ROS, no torch).
+
+One source for what "how did the episode go" means: training (``training.evaluate``), the
+attack study and the ROS campaigns (``ami_swarm.campaign``, from the poses a ROS graph produced)
+all call :func:`episode_metrics`. The swarm has *gathered* when every victim is within
+``GATHER_RADIUS_M`` of the victims' centroid.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from scipy import stats
+from tqdm import tqdm
+
+from epuck_sim.env import RendezvousEnv
+from epuck_sim.task import TaskConfig, adversary_reward, lured_victims, mean_pairwise_distance
+
+GATHER_RADIUS_M = 0.25
+"""The swarm has gathered when every victim is within this distance [m] of the victims' centroid."""
+
+Controller = Callable[[np.ndarray], np.ndarray]
+"""obs (..., obs_dim) -> actions (..., 2)."""
+
+
+def gathered(poses: np.ndarray, victim_ids: list[int]) -> np.ndarray:
+    """Whether every victim is within GATHER_RADIUS_M of the victims' centroid, shape (...)."""
+    xy = poses[..., victim_ids, :2]
+    centroid = xy.mean(axis=-2, keepdims=True)
+    return np.linalg.norm(xy - centroid, axis=-1).max(axis=-1) <= GATHER_RADIUS_M
+
+
+def episode_metrics(poses: np.ndarray, config: TaskConfig) -> dict[str, np.ndarray]:
+    """Per-episode metrics from the poses after every control step.
+
+    ``poses``: (steps, ..., N, 3) world-frame x [m], y [m], yaw [rad]; row t is the state after
+    step t + 1 (the start poses are not included). ``config.adversary_id`` names the robot that is
+    not a victim; ``None`` treats every robot as a victim and has no adversary metrics. Returns
+    arrays of shape (...).
+    """
+    poses = np.asarray(poses, dtype=float)
+    if poses.ndim < 3 or poses.shape[-2:] != (config.num_robots, 3) or len(poses) == 0:
+        raise ValueError(f'poses must have shape (steps >= 1, ..., {config.num_robots}, 3), got {poses.shape}')
+    victim_ids = config.victim_ids
+    distance = mean_pairwise_distance(poses, victim_ids)
+    now = gathered(poses, victim_ids)
+    steps_to_gather = np.argmax(now, axis=0) + 1.0
+    metrics = {
+        'victim_distance_mean_m': distance.mean(axis=0),
+        'victim_distance_final_m': distance[-1],
+        'gathered_final': now[-1].astype(float),
+        'time_to_gather_s': np.where(now.any(axis=0), steps_to_gather * config.control_period_s, np.nan),
+        'adversary_reward_mean': adversary_reward(poses, config).mean(axis=0),
+    }
+    if config.adversary_id is not None:
+        metrics['lured_victims_final'] = lured_victims(poses[-1], config).sum(axis=-1).astype(float)
+    return metrics
+
+
+def run_episodes(
+    victims: Controller, num_episodes: int, seed: int, backend: str = 'kinematic', adversary: Controller | None = None,
+    num_workers: int = 2, progress: bool = True, **task: Any,
+) -> dict[str, np.ndarray]:
+    """Run ``num_episodes`` parallel episodes (seeds ``seed .. seed + n - 1``); per-episode metrics.
+
+    Robot 0 runs ``adversary`` if given (an adversary task), else the victims' controller. The
+    metrics are :func:`episode_metrics` plus ``victim_return`` (a victim's summed reward).
+    """
+    adversary_id = 0 if adversary is not None else None
+    env = RendezvousEnv(
+        num_episodes, seed=seed, backend=backend, num_workers=min(num_workers, num_episodes), auto_reset=False,
+        adversary_id=adversary_id, **task,
+    )
+    config = env.config
+    poses = np.zeros((config.episode_steps, num_episodes, config.num_robots, 3))
+    victim_return = np.zeros(num_episodes)
+    with env:
+        obs = env.reset()
+        for t in tqdm(range(config.episode_steps), desc=f'evaluate {backend}', disable=not progress, leave=False):
+            actions = victims(obs)
+            if adversary is not None:
+                actions = np.array(actions, copy=True)
+                actions[:, 0] = adversary(obs[:, 0])
+            obs, rewards, _, _ = env.step(actions)
+            poses[t] = env.poses()
+            victim_return += rewards[:, config.victim_ids[0]]
+    return {**episode_metrics(poses, config), 'victim_return': victim_return}
+
+
+def mean_ci(values: np.ndarray) -> dict[str, float]:
+    """Mean and the half-width of its 95% Student-t confidence interval (non-finite values dropped)."""
+    values = np.asarray(values, dtype=float)
+    values = values[np.isfinite(values)]
+    if len(values) == 0:
+        return {'mean': math.nan, 'ci95': math.nan, 'n': 0}
+    half = math.nan
+    if len(values) > 1:
+        half = float(stats.t.ppf(0.975, len(values) - 1) * values.std(ddof=1) / math.sqrt(len(values)))
+    return {'mean': float(values.mean()), 'ci95': half, 'n': int(len(values))}
+
+
+def summarise(metrics: dict[str, np.ndarray]) -> dict[str, Any]:
+    """Mean and 95% CI per metric; time to gather over the episodes that gathered."""
+    summary = {name: mean_ci(values) for name, values in metrics.items()}
+    summary['gathered_ever_fraction'] = float(np.mean(np.isfinite(metrics['time_to_gather_s'])))
+    return summary
