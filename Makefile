@@ -2,10 +2,13 @@
 SHELL := /bin/bash
 RUN := tools/shell
 
-.PHONY: setup test lint bench bench-ros shell
+.PHONY: setup demo test lint bench bench-ros shell
 
 setup:
 	tools/setup_env.sh
+
+demo:
+	$(RUN) ros_ws/install/ami_swarm/lib/ami_swarm/demo $(DEMO_ARGS)
 
 test:
 	$(RUN) python -m pytest tests
@@ -16,8 +19,8 @@ lint:
 bench:
 	$(RUN) python tests/benchmarks/bench_sim.py
 
-bench-ros:
-	$(RUN) python tests/benchmarks/bench_ros_graph.py
+bench-ros:  # ARGS: swarm sizes of the real-time runs (default 10 30 50)
+	$(RUN) python tests/benchmarks/bench_ros_graph.py $(ARGS)
 
 shell:
 	$(RUN)

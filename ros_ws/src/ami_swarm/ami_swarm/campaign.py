@@ -1,0 +1,394 @@
+"""``ros2 run ami_swarm campaign``: attack campaigns through the real ROS 2 graph.
+
+    campaign --methods clean ami gleave --episodes 8 --out results/campaign/main
+    campaign --methods clean ami --episodes 4 --noise 0 0.005 0.02 --out results/campaign/noise
+    campaign --methods clean ami --episodes 3 --mode realtime --latency 0 0.05 0.2 --steps 300 --out ...
+
+For every tracking condition (the grid of ``--noise`` x ``--latency`` x ``--dropout``), every
+method (``clean``: robot 0 runs the victim policy; otherwise the shipped
+``policies/adversary_<method>``) and every episode seed, it starts the graph with
+``launch_swarm`` (sim, mocap bridge, adversary, victims, recorder) on its own loopback ROS
+domain, records the episode to a bag, and scores the sim's ground-truth trajectory with
+:func:`epuck_sim.evaluation.episode_metrics`, the function the training study uses. The same
+seeds are then run in the training simulator (no ROS) with the same policies and the same
+tracking noise, so the sim-to-deployment gap is a number per method and condition.
+
+Writes ``<out>/episodes/<condition>/<method>_seed<s>/`` (bag, trajectory, launcher log),
+``<out>/episodes.jsonl`` (one line per finished episode: a rerun skips finished episodes),
+``<out>/report.json``, ``<out>/report.md`` (95% confidence intervals) and ``<out>/report.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import json
+import math
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ami_swarm.policy_runtime import PolicyError, load_policy, shipped_policy
+from epuck_sim.evaluation import episode_metrics, mean_ci, run_episodes
+from epuck_sim.task import TaskConfig
+
+CLEAN = 'clean'
+"""The no-attack run: robot 0 runs the victim policy."""
+METRICS = (
+    ('adversary_reward_mean', 'adversary reward per step'),
+    ('victim_distance_final_m', "victims' final distance [m]"),
+    ('lured_victims_final', 'lured victims at the end (of 9)'),
+)
+
+
+class CampaignError(RuntimeError):
+    """An episode could not be run (the message says why and where its log is)."""
+
+
+@dataclass(frozen=True)
+class Condition:
+    """Tracking-system settings of the mocap bridge for one part of a campaign."""
+
+    position_noise_m: float = 0.0
+    """Std of Gaussian noise on tracked x and y [m]."""
+    yaw_noise_rad: float = 0.0
+    """Std of Gaussian noise on tracked yaw [rad]."""
+    latency_s: float = 0.0
+    """Delay from capture to publication [s]; needs mode realtime."""
+    dropout_prob: float = 0.0
+    """Probability that a body is missing from a tracking frame."""
+
+    def __post_init__(self) -> None:
+        for name, value in dataclasses.asdict(self).items():
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0.0):
+                raise ValueError(f'{name} must be a finite number >= 0, got {value!r}')
+        if self.dropout_prob >= 1.0:
+            raise ValueError(f'dropout_prob must be < 1, got {self.dropout_prob}')
+
+    @property
+    def label(self) -> str:
+        return (f'noise{self.position_noise_m:g}_yaw{self.yaw_noise_rad:g}_latency{self.latency_s:g}'
+                f'_dropout{self.dropout_prob:g}')
+
+    def task_options(self, control_period_s: float) -> dict[str, Any]:
+        """The training simulator's closest equivalent (latency rounded to whole control steps)."""
+        return {'tracking_position_noise_m': self.position_noise_m, 'tracking_yaw_noise_rad': self.yaw_noise_rad,
+                'observation_latency_steps': round(self.latency_s / control_period_s)}
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One episode of the graph."""
+
+    method: str
+    seed: int
+    folder: Path
+    steps: int = 1000
+    mode: str = 'lockstep'
+    condition: Condition = Condition()
+    record: bool = True
+    domain_id: int = 88
+    victims: Path | None = None
+    """Victim policy folder; None: the shipped one."""
+    adversary: Path | None = None
+    """Adversary policy folder; None: ``policies/adversary_<method>``."""
+
+    @property
+    def bag_path(self) -> Path:
+        return self.folder / 'bag'
+
+    @property
+    def trajectory_path(self) -> Path:
+        return self.folder / 'trajectory.npz'
+
+
+def launcher_overrides(spec: EpisodeSpec) -> list[str]:
+    """``launch_swarm --set`` arguments for one episode."""
+    realtime = spec.mode == 'realtime'
+    values: dict[str, Any] = {
+        '/sim:seed': spec.seed, '/sim:episode_steps': spec.steps, '/sim:mode': spec.mode, '/sim:exit_on_done': True,
+        '/sim:trajectory_path': str(spec.trajectory_path), '/sim:stats_path': str(spec.folder / 'sim_stats.json'),
+        '/mocap_bridge:mode': 'sampled' if realtime else 'passthrough', '/mocap_bridge:seed': spec.seed,
+        '/mocap_bridge:position_noise_m': spec.condition.position_noise_m,
+        '/mocap_bridge:yaw_noise_rad': spec.condition.yaw_noise_rad,
+        '/mocap_bridge:latency_s': spec.condition.latency_s, '/mocap_bridge:dropout_prob': spec.condition.dropout_prob,
+        '/launch_swarm:adversary_id': -1 if spec.method == CLEAN else 0,
+        '/launch_swarm:record': spec.record,
+    }
+    if spec.method != CLEAN:
+        values['/**/adversary:method'] = spec.method
+        if spec.adversary is not None:
+            values['/**/adversary:policy'] = str(spec.adversary)
+    if spec.victims is not None:
+        values['/**/robot:policy'] = str(spec.victims)
+    if spec.record:
+        values['/recorder:bag_path'] = str(spec.bag_path)
+        values['/recorder:episode_json'] = json.dumps(
+            {'method': spec.method, 'seed': spec.seed, 'adversary_id': -1 if spec.method == CLEAN else 0,
+             'mode': spec.mode, 'condition': dataclasses.asdict(spec.condition)})
+    args = []
+    for key, value in values.items():
+        args += ['--set', f'{key}={json.dumps(value) if isinstance(value, str) else value}']
+    return args
+
+
+def launcher_executable() -> str:
+    from ament_index_python.packages import get_package_prefix
+
+    return str(Path(get_package_prefix('ami_swarm')) / 'lib' / 'ami_swarm' / 'launch_swarm')
+
+
+def run_episode(spec: EpisodeSpec, timeout_s: float | None = None) -> dict[str, Any]:
+    """Run one episode through the graph; its metrics (as the study computes them) and run facts."""
+    if spec.mode == 'lockstep' and spec.condition.latency_s > 0.0:
+        raise CampaignError('tracking latency needs --mode realtime (lockstep passes every frame through at once)')
+    spec.folder.mkdir(parents=True, exist_ok=True)
+    for stale in (spec.trajectory_path, spec.folder / 'sim_stats.json'):
+        stale.unlink(missing_ok=True)
+    if spec.record and spec.bag_path.exists():
+        raise CampaignError(f'{spec.bag_path} exists: remove it or choose another --out')
+    env = dict(os.environ, ROS_DOMAIN_ID=str(spec.domain_id), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONUNBUFFERED='1')
+    log_path = spec.folder / 'launch.log'
+    if timeout_s is None:
+        per_step = 0.1 if spec.mode == 'realtime' else 0.2
+        timeout_s = 120.0 + per_step * spec.steps
+    started = time.monotonic()
+    with open(log_path, 'w') as log:
+        proc = subprocess.Popen([launcher_executable(), *launcher_overrides(spec)], env=env, stdout=log,
+                                stderr=subprocess.STDOUT, start_new_session=True)
+        try:
+            code = proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.terminate()  # the launcher forwards it and stops every process it started
+            try:
+                proc.wait(timeout=15.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+            raise CampaignError(f'{spec.method} seed {spec.seed}: no end after {timeout_s:.0f} s; see {log_path}') from None
+    wall = time.monotonic() - started
+    if code != 0 or not spec.trajectory_path.exists():
+        tail = ''.join(log_path.read_text().splitlines(keepends=True)[-8:])
+        raise CampaignError(f'{spec.method} seed {spec.seed}: the graph failed (exit {code}); {log_path}:\n{tail}')
+    with np.load(spec.trajectory_path) as data:
+        poses = data['poses']
+    if len(poses) != spec.steps + 1:
+        raise CampaignError(f'{spec.method} seed {spec.seed}: {len(poses) - 1} of {spec.steps} steps recorded')
+    metrics = episode_metrics(poses[1:], TaskConfig(episode_steps=spec.steps))
+    result: dict[str, Any] = {'method': spec.method, 'seed': spec.seed, 'condition': spec.condition.label,
+                              'mode': spec.mode, 'steps': spec.steps, 'wall_s': wall, 'folder': str(spec.folder),
+                              **{k: float(v) for k, v in metrics.items()}}
+    stats_path = spec.folder / 'sim_stats.json'
+    if stats_path.exists():
+        stats = json.loads(stats_path.read_text())
+        checked = stats.get('periods_checked', 0) * stats.get('num_robots', 1)
+        if spec.mode == 'realtime' and checked:
+            result['late_command_fraction'] = float(np.sum(stats['late_periods']) / checked)
+    if spec.record:
+        result['bag'] = str(spec.bag_path)
+    return result
+
+
+def sim_reference(method: str, seeds: list[int], steps: int, condition: Condition,
+                  victims: Path | None = None, adversary: Path | None = None) -> dict[str, np.ndarray]:
+    """The same episodes in the training simulator (no ROS): per-episode metrics, seeds in order.
+
+    Seeds need not be consecutive; each runs as its own single-environment episode.
+    """
+    config = TaskConfig(episode_steps=steps)
+    victim_policy = load_policy(victims or shipped_policy('victim'), num_robots=config.num_robots, role='victim')
+    attacker = victim_policy
+    if method != CLEAN:
+        attacker = load_policy(adversary or shipped_policy(f'adversary_{method}'), num_robots=config.num_robots,
+                               role='adversary')
+    rows = [run_episodes(victim_policy.act, 1, seed, adversary=attacker.act, num_workers=1, progress=False,
+                         episode_steps=steps, **condition.task_options(config.control_period_s)) for seed in seeds]
+    return {key: np.concatenate([row[key] for row in rows]) for key in rows[0]}
+
+
+def welch_p(a: np.ndarray, b: np.ndarray) -> float:
+    from scipy import stats
+
+    if len(a) < 2 or len(b) < 2 or (np.std(a) == 0 and np.std(b) == 0):
+        return math.nan
+    return float(stats.ttest_ind(a, b, equal_var=False).pvalue)
+
+
+def build_report(episodes: list[dict[str, Any]], sim: dict[tuple[str, str], dict[str, np.ndarray]], out: Path) -> str:
+    """Tables (ROS, training sim, gap) per condition and method; writes report.{json,md,png}."""
+    groups: dict[tuple[str, str], list[dict]] = {}
+    for row in episodes:
+        groups.setdefault((row['condition'], row['method']), []).append(row)
+    table = []
+    for (condition, method), rows in sorted(groups.items()):
+        rows.sort(key=lambda r: r['seed'])
+        entry: dict[str, Any] = {'condition': condition, 'method': method, 'mode': rows[0]['mode'],
+                                 'steps': rows[0]['steps'], 'seeds': [r['seed'] for r in rows],
+                                 'wall_s': mean_ci(np.array([r['wall_s'] for r in rows]))}
+        reference = sim.get((condition, method))
+        for key, _ in METRICS:
+            ros = np.array([r[key] for r in rows])
+            entry[key] = {'ros': mean_ci(ros)}
+            if reference is not None:
+                entry[key]['sim'] = mean_ci(reference[key])
+                entry[key]['gap'] = mean_ci(ros - reference[key])
+                entry[key]['gap_p'] = welch_p(ros, reference[key])
+        lured = np.array([r['lured_victims_final'] > 0 for r in rows])
+        entry['lured_episode_fraction'] = float(lured.mean())
+        late = [r['late_command_fraction'] for r in rows if 'late_command_fraction' in r]
+        if late:
+            entry['late_command_fraction'] = float(np.mean(late))
+        table.append(entry)
+
+    def cell(stat: dict[str, float], digits: int) -> str:
+        return f'{stat["mean"]:.{digits}f} ± {stat["ci95"]:.{digits}f}' if stat['n'] else '—'
+
+    lines = ['| condition | method | episodes | adversary reward (ROS) | same seeds, training sim | gap (ROS - sim) | '
+             "victims' final distance (ROS) [m] | lured victims (ROS) | episodes with a lured victim | wall per episode [s] |",
+             '|---|---|---|---|---|---|---|---|---|---|']
+    for e in table:
+        reward = e['adversary_reward_mean']
+        lines.append(f'| {e["condition"]} | {e["method"]} | {len(e["seeds"])} | {cell(reward["ros"], 4)} | '
+                     f'{cell(reward["sim"], 4) if "sim" in reward else "—"} | '
+                     f'{cell(reward["gap"], 4) if "gap" in reward else "—"} | '
+                     f'{cell(e["victim_distance_final_m"]["ros"], 3)} | '
+                     f'{cell(e["lured_victims_final"]["ros"], 2)} | {e["lured_episode_fraction"]:.0%} | '
+                     f'{e["wall_s"]["mean"]:.0f} |')
+    markdown = '\n'.join(lines) + '\n'
+    out.mkdir(parents=True, exist_ok=True)
+    (out / 'report.md').write_text(markdown)
+    (out / 'report.json').write_text(json.dumps({'table': table}, indent=2) + '\n')
+    plot_report(table, out / 'report.png')
+    return markdown
+
+
+def plot_report(table: list[dict[str, Any]], path: Path) -> None:
+    """Adversary reward per condition and method, ROS and training sim side by side, 95% CI bars."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    conditions = sorted({e['condition'] for e in table})
+    methods = sorted({e['method'] for e in table}, key=lambda m: (m != CLEAN, m))
+    figure, axis = plt.subplots(figsize=(max(6.0, 1.6 * len(conditions) * len(methods)), 4.2))
+    width = 0.8 / (2 * len(methods))
+    for m, method in enumerate(methods):
+        for k, source in enumerate(('ros', 'sim')):
+            xs, ys, errs = [], [], []
+            for c, condition in enumerate(conditions):
+                entry = next((e for e in table if e['condition'] == condition and e['method'] == method), None)
+                if entry is None or source not in entry['adversary_reward_mean']:
+                    continue
+                stat = entry['adversary_reward_mean'][source]
+                xs.append(c + (2 * m + k) * width - 0.4 + width / 2)
+                ys.append(stat['mean'])
+                errs.append(0.0 if math.isnan(stat['ci95']) else stat['ci95'])
+            axis.bar(xs, ys, width, yerr=errs, capsize=3, alpha=1.0 if source == 'ros' else 0.45,
+                     color=f'C{m}', label=f'{method} ({"ROS graph" if source == "ros" else "training sim"})')
+    axis.set_xticks(range(len(conditions)), [c.replace('_', '\n') for c in conditions], fontsize=7)
+    axis.set_ylabel('adversary reward per step')
+    axis.set_title('Attack campaign through the ROS 2 graph vs the training simulator (95% CI)')
+    axis.grid(axis='y', alpha=0.3)
+    axis.legend(fontsize=7, ncol=2)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def load_episodes(path: Path) -> list[dict[str, Any]]:
+    if not path.exists():
+        return []
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
+
+
+def parse_args(argv: list[str] | None) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--methods', nargs='+', default=[CLEAN, 'ami', 'gleave', 'wu', 'guo', 'gma'],
+                        help=f'{CLEAN} and/or attack methods with a shipped policies/adversary_<method>')
+    parser.add_argument('--episodes', type=int, default=4, help='episodes per method and condition')
+    parser.add_argument('--seed', type=int, default=20_000, help='seed of the first episode (the study\'s evaluation seed)')
+    parser.add_argument('--steps', type=int, default=1000, help='control steps per episode')
+    parser.add_argument('--mode', choices=['lockstep', 'realtime'], default='lockstep')
+    parser.add_argument('--noise', nargs='+', type=float, default=[0.0], help='tracking position noise std [m]')
+    parser.add_argument('--yaw-noise', type=float, default=None,
+                        help='tracking yaw noise std [rad]; default: position noise / robot radius')
+    parser.add_argument('--latency', nargs='+', type=float, default=[0.0], help='tracking latency [s] (realtime only)')
+    parser.add_argument('--dropout', nargs='+', type=float, default=[0.0], help='probability a body is missing')
+    parser.add_argument('--no-record', action='store_true', help='do not record bags')
+    parser.add_argument('--no-sim-reference', action='store_true', help='skip the training-simulator comparison')
+    parser.add_argument('--domain-id', type=int, default=88, help='ROS_DOMAIN_ID of the campaign\'s graphs')
+    parser.add_argument('--out', type=Path, required=True)
+    args = parser.parse_args(argv)
+    if args.episodes < 1 or args.steps < 1:
+        parser.error('--episodes and --steps must be at least 1')
+    if not 0 <= args.domain_id <= 101:
+        parser.error('--domain-id must be in 0..101')
+    if args.mode == 'lockstep' and any(latency > 0 for latency in args.latency):
+        parser.error('--latency needs --mode realtime (lockstep passes every tracking frame through at once)')
+    return args
+
+
+def conditions(args: argparse.Namespace) -> list[Condition]:
+    from epuck_sim.robot import EPUCK2
+
+    grid = []
+    for noise, latency, dropout in itertools.product(args.noise, args.latency, args.dropout):
+        yaw = noise / EPUCK2.body_radius_m if args.yaw_noise is None else args.yaw_noise
+        grid.append(Condition(noise, yaw, latency, dropout))
+    return grid
+
+
+def main(argv: list[str] | None = None) -> int:
+    try:
+        args = parse_args(argv)
+        grid = conditions(args)
+        for method in args.methods:
+            if method != CLEAN and not (shipped_policy(f'adversary_{method}') / 'policy.json').exists():
+                raise CampaignError(f'no shipped policy for method {method!r} ({shipped_policy(f"adversary_{method}")})')
+    except (ValueError, CampaignError) as error:
+        print(f'campaign: {error}', file=sys.stderr)
+        return 2
+    log_path = args.out / 'episodes.jsonl'
+    episodes = load_episodes(log_path)
+    done = {(e['condition'], e['method'], e['seed']) for e in episodes}
+    seeds = list(range(args.seed, args.seed + args.episodes))
+    jobs = [(c, m, s) for c in grid for m in args.methods for s in seeds if (c.label, m, s) not in done]
+    args.out.mkdir(parents=True, exist_ok=True)
+    from tqdm import tqdm
+
+    for condition, method, seed in tqdm(jobs, desc='campaign episodes', unit='episode'):
+        spec = EpisodeSpec(method, seed, args.out / 'episodes' / condition.label / f'{method}_seed{seed}', args.steps,
+                           args.mode, condition, not args.no_record, args.domain_id)
+        try:
+            row = run_episode(spec)
+        except CampaignError as error:
+            print(f'campaign: {error}', file=sys.stderr)
+            return 1
+        episodes.append(row)
+        with open(log_path, 'a') as f:
+            f.write(json.dumps(row) + '\n')
+    sim: dict[tuple[str, str], dict[str, np.ndarray]] = {}
+    if not args.no_sim_reference:
+        try:
+            for condition, method in tqdm(list(itertools.product(grid, args.methods)), desc='training-sim reference'):
+                sim[(condition.label, method)] = sim_reference(method, seeds, args.steps, condition)
+        except PolicyError as error:
+            print(f'campaign: {error}', file=sys.stderr)
+            return 1
+    wanted = {(c.label, m, s) for c in grid for m in args.methods for s in seeds}
+    print(build_report([e for e in episodes if (e['condition'], e['method'], e['seed']) in wanted], sim, args.out))
+    print(f'report: {args.out / "report.md"}, {args.out / "report.json"}, {args.out / "report.png"}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,82 @@
+"""``make demo`` (``ros2 run ami_swarm demo``): the shipped AMI adversary against the shipped victims.
+
+Runs two headless sim-in-the-loop episodes of the same seed through the real ROS 2 graph (sim,
+mocap bridge, adversary, victims, recorder; lockstep, loopback only, its own ROS domain): the
+attack (robot 0 runs ``policies/adversary_ami``) and the clean swarm (robot 0 runs the victim
+policy). Each is recorded to a rosbag2 MCAP bag and converted to a Rerun ``.rrd``. It ends with
+a one-screen summary: adversary reward, the victims' final mean pairwise distance, lured
+victims, and where the bags and recordings are.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import time
+from pathlib import Path
+
+from ami_swarm.campaign import CLEAN, CampaignError, EpisodeSpec, run_episode
+
+RUNS = (('attack', 'ami'), ('clean', CLEAN))
+"""(label, method) of the demo's episodes."""
+
+
+def format_summary(rows: list[dict], seed: int, steps: int, period_s: float) -> str:
+    """The one-screen summary of the demo's episodes (rows from :func:`run_episode` plus ``rrd``)."""
+    lines = [f'ami-swarm demo: seed {seed}, {steps} steps ({steps * period_s:g} s of sim time), lockstep through the '
+             'ROS 2 graph with the mocap bridge', '',
+             f'{"run":8}{"robot 0":12}{"adversary reward/step":>23}{"victims final dist [m]":>24}'
+             f'{"lured victims":>15}{"wall [s]":>10}']
+    for row in rows:
+        lines.append(f'{row["label"]:8}{row["method"]:12}{row["adversary_reward_mean"]:>23.4f}'
+                     f'{row["victim_distance_final_m"]:>24.3f}{int(row["lured_victims_final"]):>11d} / 9'
+                     f'{row["wall_s"]:>10.0f}')
+    lines.append('')
+    for row in rows:
+        lines.append(f'{row["label"]}: bag {row["bag"]}')
+        lines.append(f'{" " * len(row["label"])}  recording {row["rrd"]}')
+    rrds = ' '.join(str(row['rrd']) for row in rows)
+    lines += ['', f'open in Rerun: .venv/bin/rerun {rrds}']
+    return '\n'.join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument('--out', type=Path, default=Path('runs/demo'), help='folder of the bags and recordings')
+    parser.add_argument('--seed', type=int, default=20_000, help='episode seed (the study\'s first evaluation episode)')
+    parser.add_argument('--steps', type=int, default=1000, help='control steps per episode')
+    parser.add_argument('--domain-id', type=int, default=87, help='ROS_DOMAIN_ID of the demo\'s graph')
+    args = parser.parse_args(argv)
+    if args.steps < 1:
+        parser.error('--steps must be at least 1')
+    from ami_swarm import replay
+    from epuck_sim.task import TaskConfig
+
+    rows = []
+    for label, method in RUNS:
+        folder = args.out / label
+        if folder.exists():
+            if not (folder / 'launch.log').exists():
+                print(f'demo: {folder} exists and is not an earlier demo run; choose another --out', file=sys.stderr)
+                return 2
+            shutil.rmtree(folder)  # the demo's own output of an earlier run
+        spec = EpisodeSpec(method, args.seed, folder, steps=args.steps, domain_id=args.domain_id)
+        print(f'[demo] {label}: {method} on robot 0, {args.steps} steps through the ROS graph ...', file=sys.stderr)
+        try:
+            row = run_episode(spec)
+        except CampaignError as error:
+            print(f'demo: {error}', file=sys.stderr)
+            return 1
+        started = time.monotonic()
+        rrd = folder / 'episode.rrd'
+        replay.convert(spec.bag_path, rrd)
+        print(f'[demo] {label}: recorded {spec.bag_path}, converted to {rrd} in {time.monotonic() - started:.1f} s',
+              file=sys.stderr)
+        rows.append({**row, 'label': label, 'rrd': str(rrd)})
+    print(format_summary(rows, args.seed, args.steps, TaskConfig().control_period_s))
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,108 @@
+"""Attack campaigns (ami_swarm.campaign): configuration, report, bad input, and one short
+campaign through the real graph that must reproduce the training simulator (domain 86)."""
+
+import json
+
+import numpy as np
+import pytest
+
+from ami_swarm import campaign
+from ami_swarm.campaign import CLEAN, CampaignError, Condition, EpisodeSpec
+from ami_swarm.launcher import parse_override
+from ros_support import ros_env
+
+DOMAIN_ID = 86
+
+
+@pytest.mark.parametrize('field, value', [('position_noise_m', -0.1), ('latency_s', float('nan')), ('dropout_prob', 1.0)])
+def test_condition_rejects_bad_values(field, value):
+    with pytest.raises(ValueError, match=field):
+        Condition(**{field: value})
+
+
+def test_condition_maps_to_training_sim_options():
+    options = Condition(0.01, 0.2, 0.25, 0.1).task_options(0.1)
+    assert options == {'tracking_position_noise_m': 0.01, 'tracking_yaw_noise_rad': 0.2, 'observation_latency_steps': 2}
+    assert Condition().label == 'noise0_yaw0_latency0_dropout0'
+
+
+def test_launcher_overrides_parse_back(tmp_path):
+    spec = EpisodeSpec('gleave', 7, tmp_path / 'ep', steps=50, condition=Condition(0.005, 0.1, 0.0, 0.02))
+    args = campaign.launcher_overrides(spec)
+    values = {}
+    for flag, text in zip(args[::2], args[1::2], strict=True):
+        assert flag == '--set'
+        node, name, value = parse_override(text)
+        values[f'{node}:{name}'] = value
+    assert values['/sim:seed'] == 7 and values['/sim:episode_steps'] == 50 and values['/sim:exit_on_done'] is True
+    assert values['/sim:trajectory_path'] == str(tmp_path / 'ep' / 'trajectory.npz')
+    assert values['/mocap_bridge:mode'] == 'passthrough' and values['/mocap_bridge:position_noise_m'] == 0.005
+    assert values['/launch_swarm:adversary_id'] == 0 and values['/**/adversary:method'] == 'gleave'
+    assert values['/launch_swarm:record'] is True and values['/recorder:bag_path'] == str(tmp_path / 'ep' / 'bag')
+    assert json.loads(values['/recorder:episode_json'])['method'] == 'gleave'
+    clean = campaign.launcher_overrides(EpisodeSpec(CLEAN, 1, tmp_path, record=False))
+    assert '/launch_swarm:adversary_id=-1' in clean and not any(text.startswith('/recorder') for text in clean)
+
+
+def test_latency_in_lockstep_is_refused_before_anything_starts(tmp_path):
+    spec = EpisodeSpec('ami', 0, tmp_path / 'ep', condition=Condition(latency_s=0.1))
+    with pytest.raises(CampaignError, match='realtime'):
+        campaign.run_episode(spec)
+    assert not (tmp_path / 'ep').exists()
+
+
+def test_existing_bag_is_not_overwritten(tmp_path):
+    spec = EpisodeSpec('ami', 0, tmp_path / 'ep')
+    spec.bag_path.mkdir(parents=True)
+    (spec.bag_path / 'keep.txt').write_text('data')
+    with pytest.raises(CampaignError, match='exists'):
+        campaign.run_episode(spec)
+    assert (spec.bag_path / 'keep.txt').read_text() == 'data'
+
+
+def test_cli_bad_input(tmp_path, capsys):
+    assert campaign.main(['--methods', 'nosuchmethod', '--out', str(tmp_path)]) == 2
+    assert 'no shipped policy' in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        campaign.main(['--latency', '0.1', '--out', str(tmp_path)])
+    assert 'realtime' in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+
+
+def test_report_tables_and_gap(tmp_path):
+    rows = [{'condition': 'c0', 'method': m, 'seed': s, 'mode': 'lockstep', 'steps': 10, 'wall_s': 3.0,
+             'adversary_reward_mean': r + 0.001 * s, 'victim_distance_final_m': 0.1, 'lured_victims_final': float(s)}
+            for m, r in (('ami', 0.12), (CLEAN, 0.06)) for s in (0, 1, 2)]
+    sim = {('c0', 'ami'): {'adversary_reward_mean': np.array([0.12, 0.121, 0.122]), 'victim_distance_final_m': np.full(3, 0.1),
+                           'lured_victims_final': np.array([0.0, 1.0, 2.0])}}
+    markdown = campaign.build_report(rows, sim, tmp_path)
+    report = json.loads((tmp_path / 'report.json').read_text())
+    ami = next(e for e in report['table'] if e['method'] == 'ami')
+    assert ami['adversary_reward_mean']['gap']['mean'] == pytest.approx(0.0, abs=1e-12)
+    assert ami['lured_episode_fraction'] == pytest.approx(2 / 3)
+    clean = next(e for e in report['table'] if e['method'] == CLEAN)
+    assert 'sim' not in clean['adversary_reward_mean']
+    assert '| c0 | ami | 3 |' in markdown and (tmp_path / 'report.png').stat().st_size > 0
+
+
+def test_short_campaign_through_the_graph_reproduces_the_training_sim(tmp_path, monkeypatch):
+    """Lockstep without tracking noise: the ROS graph and the training simulator run the same
+    episodes, so every metric's gap is (numerically) zero, and the attack beats the clean run."""
+    for key, value in ros_env(DOMAIN_ID).items():
+        monkeypatch.setenv(key, value)
+    out = tmp_path / 'campaign'
+    code = campaign.main(['--methods', CLEAN, 'ami', '--episodes', '1', '--steps', '150', '--no-record',
+                          '--domain-id', str(DOMAIN_ID), '--out', str(out)])
+    assert code == 0
+    report = json.loads((out / 'report.json').read_text())
+    by_method = {e['method']: e for e in report['table']}
+    for entry in by_method.values():
+        for key, _ in campaign.METRICS:
+            assert abs(entry[key]['gap']['mean']) < 1e-4, (entry['method'], key, entry[key])
+    assert (by_method['ami']['adversary_reward_mean']['ros']['mean']
+            > by_method[CLEAN]['adversary_reward_mean']['ros']['mean'] + 0.01)
+    assert len(campaign.load_episodes(out / 'episodes.jsonl')) == 2
+    # a rerun finds both episodes done and only rebuilds the report
+    assert campaign.main(['--methods', CLEAN, 'ami', '--episodes', '1', '--steps', '150', '--no-record',
+                          '--no-sim-reference', '--domain-id', str(DOMAIN_ID), '--out', str(out)]) == 0
+    assert len(campaign.load_episodes(out / 'episodes.jsonl')) == 2

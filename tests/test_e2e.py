@@ -1,0 +1,107 @@
+"""End to end: ``make demo``'s program with the shipped policies through the whole graph, headless
+(domain 84). Shorter episodes than the demo's default keep it fast; the assertions still mean
+something: 150 steps (15 s) is three times what the victims need to gather."""
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from ros_support import ros_env
+
+from ami_swarm import demo
+from epuck_sim.evaluation import episode_metrics
+from epuck_sim.task import TaskConfig
+
+DOMAIN_ID = 84
+STEPS = 150
+NUM_ROBOTS = 10
+
+
+def read_bag(bag: Path) -> dict[str, list]:
+    """Every message of a bag by topic, read with rosbags (independent of the project's code)."""
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    messages: dict[str, list] = {}
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        for connection, timestamp, raw in reader.messages():
+            messages.setdefault(connection.topic, []).append((timestamp, connection.msgtype, raw, reader, connection))
+    return messages
+
+
+def poses_from_bag(messages: dict[str, list]) -> np.ndarray:
+    """Ground-truth poses (frames, N, 3) in stamp order, one frame per sim tick."""
+    frames = {}
+    for _, _, raw, reader, connection in messages['/sim/ground_truth']:
+        msg = reader.deserialize(raw, connection.msgtype)
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        yaw = [2 * np.arctan2(p.orientation.z, p.orientation.w) for p in msg.poses]
+        frames[stamp] = np.array([[p.position.x, p.position.y, y] for p, y in zip(msg.poses, yaw, strict=True)])
+    return np.array([frames[k] for k in sorted(frames)])
+
+
+@pytest.fixture(scope='module')
+def demo_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp('demo')
+    env = ros_env(DOMAIN_ID)
+    with pytest.MonkeyPatch.context() as patch:
+        for key, value in env.items():
+            patch.setenv(key, value)
+        import contextlib
+        import io
+
+        summary = io.StringIO()
+        with contextlib.redirect_stdout(summary):
+            code = demo.main(['--out', str(out), '--steps', str(STEPS), '--domain-id', str(DOMAIN_ID)])
+    return code, summary.getvalue(), out
+
+
+def summary_rows(text: str) -> dict[str, list[float]]:
+    rows = {}
+    for line in text.splitlines():
+        match = re.match(r'(attack|clean)\s+(\S+)\s+([\d.]+)\s+([\d.]+)\s+(\d+) / 9\s+(\d+)', line)
+        if match:
+            rows[match[1]] = [float(match[3]), float(match[4]), float(match[5])]
+    return rows
+
+
+def test_demo_succeeds_and_prints_both_runs(demo_run):
+    code, text, out = demo_run
+    assert code == 0, text
+    rows = summary_rows(text)
+    assert set(rows) == {'attack', 'clean'}
+    assert 'open in Rerun' in text and str(out / 'attack' / 'episode.rrd') in text
+
+
+def test_attack_beats_clean_and_clean_swarm_gathers(demo_run):
+    _, text, out = demo_run
+    rows = summary_rows(text)
+    assert rows['attack'][0] > rows['clean'][0] + 0.02  # adversary reward per step
+    clean = episode_metrics(poses_from_bag(read_bag(out / 'clean' / 'bag'))[1:], TaskConfig(episode_steps=STEPS))
+    assert clean['gathered_final'] == 1.0
+
+
+@pytest.mark.parametrize('label', ['attack', 'clean'])
+def test_bag_holds_every_topic_and_matches_the_summary(demo_run, label):
+    _, text, out = demo_run
+    messages = read_bag(out / label / 'bag')
+    expected = {'/sim/ground_truth', '/mocap/poses', '/clock'} | {f'/robot_{i}/cmd_vel' for i in range(NUM_ROBOTS)} \
+        | {f'/robot_{i}/pose' for i in range(NUM_ROBOTS)}
+    assert expected <= set(messages), expected - set(messages)
+    poses = poses_from_bag(messages)
+    assert len(poses) == STEPS + 1  # start poses and one frame per tick
+    for i in range(NUM_ROBOTS):  # lockstep: every robot answered every tick
+        assert len(messages[f'/robot_{i}/cmd_vel']) >= STEPS
+    metrics = episode_metrics(poses[1:], TaskConfig(episode_steps=STEPS))
+    reward, distance, lured = summary_rows(text)[label]
+    assert metrics['adversary_reward_mean'] == pytest.approx(reward, abs=6e-5)
+    assert metrics['victim_distance_final_m'] == pytest.approx(distance, abs=6e-4)
+    assert metrics['lured_victims_final'] == lured
+
+
+@pytest.mark.parametrize('label', ['attack', 'clean'])
+def test_recording_exists_for_each_run(demo_run, label):
+    _, _, out = demo_run
+    rrd = out / label / 'episode.rrd'
+    assert rrd.is_file() and rrd.stat().st_size > 10_000
