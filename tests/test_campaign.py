@@ -39,7 +39,7 @@ def test_launcher_overrides_parse_back(tmp_path):
     assert values['/mocap_bridge:mode'] == 'passthrough' and values['/mocap_bridge:position_noise_m'] == 0.005
     assert values['/launch_swarm:adversary_id'] == 0 and values['/**/adversary:method'] == 'gleave'
     assert values['/launch_swarm:record'] is True and values['/recorder:bag_path'] == str(tmp_path / 'ep' / 'bag')
-    assert json.loads(values['/recorder:episode_json'])['method'] == 'gleave'
+    assert json.loads(values['/recorder:episode.config_json'])['condition']['position_noise_m'] == 0.005
     clean = campaign.launcher_overrides(EpisodeSpec(CLEAN, 1, tmp_path, record=False))
     assert '/launch_swarm:adversary_id=-1' in clean and not any(text.startswith('/recorder') for text in clean)
 
@@ -87,22 +87,27 @@ def test_report_tables_and_gap(tmp_path):
 
 def test_short_campaign_through_the_graph_reproduces_the_training_sim(tmp_path, monkeypatch):
     """Lockstep without tracking noise: the ROS graph and the training simulator run the same
-    episodes, so every metric's gap is (numerically) zero, and the attack beats the clean run."""
+    episodes, so every metric's gap is (numerically) zero, and the attack beats the clean run.
+
+    Only for a short horizon: the policies' float32 outputs differ in the last bits between a
+    batch of one and a batch of ten, and with contacts the episodes diverge chaotically after
+    some 5 s (measured: 1e-8 m after 1 step, 6e-8 m after 50, 0.2 m after 100 with the AMI
+    adversary), so over full episodes the gap is a statistical comparison."""
     for key, value in ros_env(DOMAIN_ID).items():
         monkeypatch.setenv(key, value)
     out = tmp_path / 'campaign'
-    code = campaign.main(['--methods', CLEAN, 'ami', '--episodes', '1', '--steps', '150', '--no-record',
+    code = campaign.main(['--methods', CLEAN, 'ami', '--episodes', '1', '--steps', '40', '--no-record',
                           '--domain-id', str(DOMAIN_ID), '--out', str(out)])
     assert code == 0
     report = json.loads((out / 'report.json').read_text())
     by_method = {e['method']: e for e in report['table']}
     for entry in by_method.values():
         for key, _ in campaign.METRICS:
-            assert abs(entry[key]['gap']['mean']) < 1e-4, (entry['method'], key, entry[key])
+            assert abs(entry[key]['gap']['mean']) < 1e-5, (entry['method'], key, entry[key])
     assert (by_method['ami']['adversary_reward_mean']['ros']['mean']
             > by_method[CLEAN]['adversary_reward_mean']['ros']['mean'] + 0.01)
     assert len(campaign.load_episodes(out / 'episodes.jsonl')) == 2
     # a rerun finds both episodes done and only rebuilds the report
-    assert campaign.main(['--methods', CLEAN, 'ami', '--episodes', '1', '--steps', '150', '--no-record',
+    assert campaign.main(['--methods', CLEAN, 'ami', '--episodes', '1', '--steps', '40', '--no-record',
                           '--no-sim-reference', '--domain-id', str(DOMAIN_ID), '--out', str(out)]) == 0
     assert len(campaign.load_episodes(out / 'episodes.jsonl')) == 2

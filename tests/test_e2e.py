@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from ros_support import ros_env
+from rrd_support import read_rrd
 
 from ami_swarm import demo
 from epuck_sim.evaluation import episode_metrics
@@ -18,27 +19,23 @@ STEPS = 150
 NUM_ROBOTS = 10
 
 
-def read_bag(bag: Path) -> dict[str, list]:
-    """Every message of a bag by topic, read with rosbags (independent of the project's code)."""
+def read_bag(bag: Path) -> tuple[dict[str, int], np.ndarray]:
+    """Message counts by topic and the ground-truth poses (frames, N, 3) in stamp order, read
+    with rosbags (independent of the project's code)."""
     from rosbags.highlevel import AnyReader
     from rosbags.typesys import Stores, get_typestore
 
-    messages: dict[str, list] = {}
-    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
-        for connection, timestamp, raw in reader.messages():
-            messages.setdefault(connection.topic, []).append((timestamp, connection.msgtype, raw, reader, connection))
-    return messages
-
-
-def poses_from_bag(messages: dict[str, list]) -> np.ndarray:
-    """Ground-truth poses (frames, N, 3) in stamp order, one frame per sim tick."""
+    counts: dict[str, int] = {}
     frames = {}
-    for _, _, raw, reader, connection in messages['/sim/ground_truth']:
-        msg = reader.deserialize(raw, connection.msgtype)
-        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
-        yaw = [2 * np.arctan2(p.orientation.z, p.orientation.w) for p in msg.poses]
-        frames[stamp] = np.array([[p.position.x, p.position.y, y] for p, y in zip(msg.poses, yaw, strict=True)])
-    return np.array([frames[k] for k in sorted(frames)])
+    with AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as reader:
+        for connection, _, raw in reader.messages():
+            counts[connection.topic] = counts.get(connection.topic, 0) + 1
+            if connection.topic == '/sim/ground_truth':
+                msg = reader.deserialize(raw, connection.msgtype)
+                stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+                frames[stamp] = np.array([[p.position.x, p.position.y, 2 * np.arctan2(p.orientation.z, p.orientation.w)]
+                                          for p in msg.poses])
+    return counts, np.array([frames[k] for k in sorted(frames)])
 
 
 @pytest.fixture(scope='module')
@@ -78,21 +75,20 @@ def test_attack_beats_clean_and_clean_swarm_gathers(demo_run):
     _, text, out = demo_run
     rows = summary_rows(text)
     assert rows['attack'][0] > rows['clean'][0] + 0.02  # adversary reward per step
-    clean = episode_metrics(poses_from_bag(read_bag(out / 'clean' / 'bag'))[1:], TaskConfig(episode_steps=STEPS))
+    clean = episode_metrics(read_bag(out / 'clean' / 'bag')[1][1:], TaskConfig(episode_steps=STEPS))
     assert clean['gathered_final'] == 1.0
 
 
 @pytest.mark.parametrize('label', ['attack', 'clean'])
 def test_bag_holds_every_topic_and_matches_the_summary(demo_run, label):
     _, text, out = demo_run
-    messages = read_bag(out / label / 'bag')
+    counts, poses = read_bag(out / label / 'bag')
     expected = {'/sim/ground_truth', '/mocap/poses', '/clock'} | {f'/robot_{i}/cmd_vel' for i in range(NUM_ROBOTS)} \
         | {f'/robot_{i}/pose' for i in range(NUM_ROBOTS)}
-    assert expected <= set(messages), expected - set(messages)
-    poses = poses_from_bag(messages)
+    assert expected <= set(counts), expected - set(counts)
     assert len(poses) == STEPS + 1  # start poses and one frame per tick
     for i in range(NUM_ROBOTS):  # lockstep: every robot answered every tick
-        assert len(messages[f'/robot_{i}/cmd_vel']) >= STEPS
+        assert counts[f'/robot_{i}/cmd_vel'] >= STEPS
     metrics = episode_metrics(poses[1:], TaskConfig(episode_steps=STEPS))
     reward, distance, lured = summary_rows(text)[label]
     assert metrics['adversary_reward_mean'] == pytest.approx(reward, abs=6e-5)
@@ -101,7 +97,14 @@ def test_bag_holds_every_topic_and_matches_the_summary(demo_run, label):
 
 
 @pytest.mark.parametrize('label', ['attack', 'clean'])
-def test_recording_exists_for_each_run(demo_run, label):
+def test_recording_replays_the_episode(demo_run, label):
+    """The demo's .rrd holds every robot over the whole episode on sim time, red adversary only in the attack."""
     _, _, out = demo_run
-    rrd = out / label / 'episode.rrd'
-    assert rrd.is_file() and rrd.stat().st_size > 10_000
+    entities, views = read_rrd(out / label / 'episode.rrd')
+    robots = entities['/world/robots']
+    assert len(robots.times) == STEPS + 1
+    assert robots.times[0] == 0 and robots.times[-1] == pytest.approx(STEPS * 0.1e9, abs=1e6)
+    assert all(len(row) == NUM_ROBOTS for row in robots.rows['Points2D:positions'])
+    for name in ('/metrics/mean_pairwise_distance/victims', '/commands/linear/robot_0'):
+        assert name in entities, sorted(entities)
+    assert views

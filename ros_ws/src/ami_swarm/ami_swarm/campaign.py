@@ -130,9 +130,9 @@ def launcher_overrides(spec: EpisodeSpec) -> list[str]:
         values['/**/robot:policy'] = str(spec.victims)
     if spec.record:
         values['/recorder:bag_path'] = str(spec.bag_path)
-        values['/recorder:episode_json'] = json.dumps(
-            {'method': spec.method, 'seed': spec.seed, 'adversary_id': -1 if spec.method == CLEAN else 0,
-             'mode': spec.mode, 'condition': dataclasses.asdict(spec.condition)})
+        values['/recorder:episode.config_json'] = json.dumps(
+            {'mode': spec.mode, 'steps': spec.steps, 'condition': dataclasses.asdict(spec.condition),
+             'victims': str(spec.victims or ''), 'adversary': str(spec.adversary or '')})
     args = []
     for key, value in values.items():
         args += ['--set', f'{key}={json.dumps(value) if isinstance(value, str) else value}']

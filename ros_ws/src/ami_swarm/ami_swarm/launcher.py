@@ -3,7 +3,7 @@
 Starts the graph of :func:`ami_swarm.swarm_plan.plan` as processes (for machines without
 ``ros2 launch``), each in its own process group and told to exit if the launcher dies. It waits
 until every node is in the graph and every topic is connected (each ``/robot_i/cmd_vel`` has
-one publisher and, with the sim, a subscriber; ``/mocap/poses`` reaches every robot node),
+one publisher and, with the sim, a subscriber; ``/mocap/poses`` reaches every robot process),
 then publishes ``true`` on the latched ``/swarm/ready`` (std_msgs/Bool) and logs it; the sim
 starts its episode on that message. With ``record: true`` the recorder starts first and must
 subscribe to those topics too.
@@ -91,7 +91,12 @@ class Swarm:
             topic = rc.cmd_vel_topic(i)
             if self.node.count_publishers(topic) != 1 or self.node.count_subscribers(topic) < int(with_sim) + recorder:
                 return f'{topic} not connected'
-        if (self.node.count_subscribers(rc.MOCAP_TOPIC) < num_robots + recorder
+        # A robots process may read the poses once for all its robot nodes (its host node subscribes).
+        readers = {f'{info.node_namespace.rstrip("/")}/{info.node_name}'
+                   for info in self.node.get_subscriptions_info_by_topic(rc.MOCAP_TOPIC)}
+        drivers = [spec for spec in self.specs if spec.executable in ('robot', 'adversary', 'robots')]
+        unreached = [spec.label for spec in drivers if not readers.intersection(spec.nodes)]
+        if (unreached or self.node.count_subscribers(rc.MOCAP_TOPIC) < len(drivers) + recorder
                 or self.node.count_publishers(rc.MOCAP_TOPIC) < 1):
             return f'{rc.MOCAP_TOPIC} not connected to every robot'
         if with_sim and self.node.count_subscribers(rc.GROUND_TRUTH_TOPIC) < 1 + recorder:

@@ -5,32 +5,37 @@ Each node drives one robot: it subscribes ``/mocap/poses`` (PoseArray, frame ``w
 function) from those poses and its own last command, runs the frozen policy and publishes
 ``/robot_<id>/cmd_vel`` (Twist, clamped by the e-puck2's wheel saturation).
 
-Timing: the node acts on the first pose message whose stamp is at least one control period
-after the one it last acted on, so a command follows a pose with the least delay (in lockstep
-this is every tick). A watchdog on the node's clock (sim time in the simulator) publishes a
-zero Twist every period once no command has gone out for ``pose_timeout_s`` (poses stale,
-missing, non-finite or rejected; see :mod:`ami_swarm.pose_guard`), and says why, throttled;
-a fresh pose that is unusable gives a zero Twist at once. Until the timeout the receiver holds
-the last command, as the e-puck's driver does.
+Timing: the node acts on the first pose message of each control period of the pose stamps'
+clock (stamp at or after the next multiple of ``control_period_s``), so a command follows a pose
+with the least delay, every robot of the swarm acts on the same frame, and a lost or repeated
+frame does not shift the robot's cadence (in lockstep this is every tick). A watchdog on the
+node's clock (sim time in the simulator) publishes a zero Twist every period once no command
+has gone out for ``pose_timeout_s`` (poses stale, missing, non-finite or rejected; see
+:mod:`ami_swarm.pose_guard`), and says why, throttled; a fresh pose that is unusable gives a
+zero Twist at once. Until the timeout the receiver holds the last command, as the e-puck's
+driver does.
 ``/swarm/estop`` (std_msgs/Bool, latched) true stops the robot until it turns false.
 Start-up fails with exit code 1, before anything moves, on invalid parameters, a missing or
 mismatched policy, or another node already publishing this robot's ``cmd_vel``.
 The policy's metadata is published as JSON on the latched ``/robot_<id>/policy_metadata``.
+The node reads ``/mocap/poses`` raw and decodes it with numpy (:func:`epuck_sim.ros_common.
+decode_pose_array`); in a ``robots`` process the host node does that once for every robot.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import re
 import time
 from pathlib import Path
 
 import numpy as np
+import torch
 from geometry_msgs.msg import PoseArray, Twist
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
-from rclpy.time import Time
 from std_msgs.msg import Bool, String
 
 from ami_swarm.policy_runtime import load_policy, shipped_policy
@@ -41,12 +46,22 @@ from epuck_sim.task import TaskConfig, observe
 
 STAMP_EPSILON_S = 5e-4
 """Slack when comparing pose stamps to the control period [s]."""
+CLAIM_CHECK_S = 0.1
+"""Period of the check for another publisher on this robot's cmd_vel during start-up [s, steady]."""
+CLAIMED_CHECK_S = 2.0
+"""The same check once the robot is claimed (a second publisher is then reported, not fatal) [s, steady]."""
+SHUTDOWN_ACK_S = 0.5
+"""How long shutdown waits for the zero Twist to be acknowledged [s]."""
 
 
 class RobotController(Node):
     """One robot's policy loop. ``role`` is ``victim`` or ``adversary``."""
 
-    def __init__(self, role: str = 'victim', namespace: str | None = None, parameter_overrides=None) -> None:
+    def __init__(self, role: str = 'victim', namespace: str | None = None, parameter_overrides=None,
+                 own_pose_subscription: bool = True, load=load_policy) -> None:
+        """``own_pose_subscription`` False: a :class:`~ami_swarm.robots.RobotGroup` feeds the poses
+        (:meth:`on_update`), computes the commands in a batch and publishes them (:meth:`publish`).
+        ``load`` loads the policy (a group shares one loaded artifact between its robots)."""
         super().__init__('robot' if role == 'victim' else 'adversary', namespace=namespace,
                          parameter_overrides=parameter_overrides)
         d = rc.declare
@@ -66,7 +81,8 @@ class RobotController(Node):
         claim_wait = d(self, 'claim_check_s', 1.0, 'Silent start-up window [s] in which another publisher on '
                        'this cmd_vel makes the node exit.', rc.non_negative)
 
-        self.policy = load_policy(folder, num_robots=self.num_robots, role=role, control_period_s=self.period)
+        self.poses_topic = poses_topic
+        self.policy = load(folder, num_robots=self.num_robots, role=role, control_period_s=self.period)
         self.task = TaskConfig.from_kwargs(**self.policy.metadata['task_config'])
         self.cmd_topic = rc.cmd_vel_topic(self.robot_id)
 
@@ -75,24 +91,37 @@ class RobotController(Node):
         self.own_command = np.zeros(2)  # last published (linear [m/s], angular [rad/s])
         self.last_observation: np.ndarray | None = None
         self.acted_stamp = -np.inf  # capture stamp [s] of the poses last acted on
+        self.next_due_stamp = -np.inf  # the next multiple of the period [s] of the pose clock
         self.published_at = -np.inf  # node-clock time [s] of the last command
         self.estop = False
         self.cmd_pub = rc.publisher(self, Twist, self.cmd_topic, rc.COMMAND_QOS)
         meta_pub = rc.publisher(self, String, f'/robot_{self.robot_id}/policy_metadata', rc.LATCHED_QOS)
         meta_pub.publish(String(data=json.dumps({'folder': str(folder), **self.policy.metadata}, default=str)))
         self.meta_pub = meta_pub
-        self.pose_sub = rc.subscription(self, PoseArray, poses_topic, self._on_poses, rc.POSE_QOS)
+        self.pose_sub = rc.subscription(self, PoseArray, poses_topic, self._on_poses, rc.POSE_QOS, raw=True) \
+            if own_pose_subscription else None
         self.estop_sub = rc.subscription(self, Bool, rc.ESTOP_TOPIC, self._on_estop, rc.LATCHED_QOS)
         self.watchdog = self.create_timer(self.period, self._on_watchdog)
         self.claim_deadline = time.monotonic() + claim_wait
         self.claimed = False
-        self.claim_timer = self.create_timer(0.1, self._check_claim, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.shut_down = False
+        self.next_claim_check = -np.inf  # steady time [s] of the next graph query once claimed
+        self.claim_timer = self.create_timer(CLAIM_CHECK_S, self._check_claim, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self._check_claim()
         self.get_logger().info(f'robot {self.robot_id}: {role} policy {folder} ({self.policy.method}, '
                                f'sha256 {self.policy.sha256[:12]}) -> {self.cmd_topic}')
 
     def _check_claim(self) -> None:
-        """During the start-up window nothing is published; another publisher on cmd_vel ends the node."""
+        """During the start-up window nothing is published; another publisher on cmd_vel ends the node.
+
+        Once claimed, a second publisher is only reported, so the graph is queried every
+        ``CLAIMED_CHECK_S`` instead of every timer tick (one query per robot node per tick adds up).
+        The timer itself is kept: cancelling and re-creating a timer from its own callback made
+        rclpy 7.1's EventsExecutor stop serving the node now and then (seen in the lockstep test).
+        """
+        if self.claimed and time.monotonic() < self.next_claim_check:
+            return
+        self.next_claim_check = time.monotonic() + CLAIMED_CHECK_S
         others = len(self.get_publishers_info_by_topic(self.cmd_topic)) - 1
         if others > 0 and not self.claimed:
             self.claim_timer.cancel()
@@ -105,37 +134,64 @@ class RobotController(Node):
     def now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _on_poses(self, msg: PoseArray) -> None:
+    def _on_poses(self, data: bytes) -> None:
+        """A serialised PoseArray from this node's own subscription."""
         if not self.claimed:
             return
-        stamp = Time.from_msg(msg.header.stamp).nanoseconds * 1e-9
-        problem = self.guard.update(rc.poses_from_msg(msg.poses), stamp)
-        if problem:
-            self.warn(problem)
-            return
-        if stamp >= self.acted_stamp + self.period - STAMP_EPSILON_S:
-            self.acted_stamp = stamp
+        stamp, poses = rc.decode_pose_array(data)
+        if self.on_update(stamp, self.guard.update(poses, stamp)):
             self.act()
 
-    def act(self) -> None:
-        """Compute and publish this robot's command from the current poses, or zero with the reason."""
-        poses, problem = self.guard.current(self.now_s())
+    def on_update(self, stamp: float, problem: str | None) -> bool:
+        """The guard took (or rejected, ``problem``) the poses of ``stamp`` [s]: True if a command is due now."""
+        if not self.claimed:
+            return False
+        if problem:
+            self.warn(problem)
+            return False
+        if stamp >= self.next_due_stamp - STAMP_EPSILON_S:
+            self.acted_stamp = stamp
+            self.next_due_stamp = (math.floor((stamp + STAMP_EPSILON_S) / self.period) + 1) * self.period
+            return True
+        return False
+
+    def usable_poses(self, current: tuple[np.ndarray | None, str | None] | None = None) -> np.ndarray | None:
+        """The swarm's poses (N, 3) if this robot may move now; otherwise it stops, says why, and gets None.
+
+        ``current``: the guard's answer for now, if the caller has it already (robots sharing a guard).
+        """
+        poses, problem = current if current is not None else self.guard.current(self.now_s())
         if self.estop:
             problem = 'emergency stop (/swarm/estop)'
         if problem:
             self.stop(problem)
-            return
+            return None
+        return poses
+
+    def own_commands(self) -> np.ndarray:
+        """(N, 2) own-command input of :func:`observe`: this robot's last command, zero for the others."""
         own = np.zeros((self.num_robots, 2))
         own[self.robot_id] = self.own_command
-        self.last_observation = observe(poses, own, self.task)[self.robot_id]
-        action = self.policy.act(self.last_observation)
+        return own
+
+    def act(self) -> None:
+        """Compute and publish this robot's command from the current poses, or zero with the reason."""
+        poses = self.usable_poses()
+        if poses is None:
+            return
+        observation = observe(poses, self.own_commands(), self.task)[self.robot_id]
+        self.apply(observation, self.policy.act(observation))
+
+    def apply(self, observation: np.ndarray, action: np.ndarray) -> None:
+        """Publish the clamped command of the policy's ``action`` (in [-1, 1]) for ``observation``."""
+        self.last_observation = observation
         linear, angular = clamp_body_velocity(*action_to_body_velocity(action))
         self.publish(float(linear), float(angular))
 
     def publish(self, linear: float, angular: float) -> None:
         if not self.claimed:
             return
-        self.cmd_pub.publish(rc.twist(linear, angular))
+        self.cmd_pub.publish(rc.twist_cdr(linear, angular))
         self.own_command = np.array([linear, angular])
         self.published_at = self.now_s()
 
@@ -155,19 +211,27 @@ class RobotController(Node):
         if self.estop:
             self.stop('emergency stop (/swarm/estop)')
 
+    def publish_final_zero(self) -> bool:
+        """Publish the shutdown zero Twist (once, if this node drives the robot); True if it did."""
+        if not self.claimed or self.shut_down:
+            return False
+        self.shut_down = True
+        self.cmd_pub.publish(rc.twist(0.0, 0.0))
+        return True
+
     def on_shutdown(self) -> None:
         """Publish a zero Twist (if this node drives the robot) and give it up to 0.5 s to be acknowledged."""
-        if not self.claimed:
-            return
-        self.cmd_pub.publish(rc.twist(0.0, 0.0))
-        self.cmd_pub.wait_for_all_acked(Duration(seconds=0.5))
+        if self.publish_final_zero():
+            self.cmd_pub.wait_for_all_acked(Duration(seconds=SHUTDOWN_ACK_S))
 
 
 def main(args=None) -> int:
+    torch.set_num_threads(1)  # one small forward pass per period: extra threads only contend for the cores
     return rc.run_nodes(lambda: [RobotController('victim')], args=args, logger_name='robot')
 
 
 def main_adversary(args=None) -> int:
+    torch.set_num_threads(1)
     return rc.run_nodes(lambda: [RobotController('adversary')], args=args, logger_name='adversary')
 
 

@@ -11,7 +11,8 @@ section ``/launch_swarm`` says how to start the graph:
   mocap bridge reads a real tracker;
 - ``ready_timeout_s`` (float, default 60): how long the launcher waits for the graph;
 - ``record`` (bool, default false): start ``ami_swarm recorder`` first (its ``/recorder``
-  section says where and what); the launcher then also waits until the recorder subscribes.
+  section says where and what; the episode's adversary id, method and sim seed are passed to
+  it); the launcher then also waits until the recorder subscribes.
 
 With ``ready_gate`` (the launcher) the sim waits for the launcher's ``/swarm/ready`` before
 its episode starts, so every node (the recorder included) sees the episode from its first tick.
@@ -48,8 +49,15 @@ def section(config: dict, name: str) -> dict:
 
 
 def set_parameter(config: dict, node: str, name: str, value: Any) -> None:
-    """Override one parameter in the YAML dict (``node`` is a section key such as ``/sim``)."""
-    config.setdefault(node, {}).setdefault('ros__parameters', {})[name] = value
+    """Override one parameter in the YAML dict (``node`` is a section key such as ``/sim``).
+
+    A dotted name (``episode.seed``) is a nested parameter, as in a ROS 2 parameters file.
+    """
+    *groups, leaf = name.split('.')
+    target = config.setdefault(node, {}).setdefault('ros__parameters', {})
+    for group in groups:
+        target = target.setdefault(group, {})
+    target[leaf] = value
 
 
 def plan(config: dict, ready_gate: bool = False) -> list[ProcessSpec]:
@@ -70,7 +78,10 @@ def plan(config: dict, ready_gate: bool = False) -> list[ProcessSpec]:
         raise ValueError(f'victims_per_process must be >= 1, got {per_process}')
     specs = []
     if launch.get('record', False):
-        specs.append(ProcessSpec('recorder', 'ami_swarm', 'recorder', nodes=['/recorder']))
+        method = 'clean' if adversary < 0 else section(config, '/**/adversary').get('method', 'ami')
+        facts = {'episode.adversary_id': adversary, 'episode.method': method,
+                 'episode.seed': int(section(config, '/sim').get('seed', 0))}
+        specs.append(ProcessSpec('recorder', 'ami_swarm', 'recorder', parameters=facts, nodes=['/recorder']))
     if launch.get('simulator', True):
         sim_parameters = {'use_sim_time': False, 'wait_for_ready': ready_gate}
         specs.append(ProcessSpec('sim', 'epuck_sim', 'sim', parameters=sim_parameters, nodes=['/sim']))

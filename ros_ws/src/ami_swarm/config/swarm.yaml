@@ -50,3 +50,17 @@
     method: ami                 # policies/adversary_<method> unless policy is set
     policy: ''
     pose_timeout_s: 0.5         # [s]
+
+/recorder:
+  ros__parameters:
+    bag_path: ''                # required: a new (absent or empty) folder; refuses to overwrite
+    topics: ['']                # ['']: every topic, also ones that appear later
+    compression: none           # none (rosbag2's default), zstd or lz4 (chunk compression)
+    max_file_size_bytes: 0      # split at this size [bytes]; 0: never
+    max_file_duration_s: 0.0    # split after this much log time [s]; 0: never
+    flush_period_s: 1.0         # [s] the open chunk is written at least this often (SIGKILL loses less)
+    episode:
+      adversary_id: -1          # -1: none, or taken from the adversary's policy_metadata
+      method: ''                # empty: from the adversary's policy_metadata
+      seed: -1                  # the sim's seed, recorded only; -1: not given
+      config_json: ''           # JSON object, recorded only

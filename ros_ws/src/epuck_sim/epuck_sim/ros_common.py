@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 import re
 import signal
+import struct
 import time
 from collections.abc import Callable, Sequence
 
@@ -27,8 +28,10 @@ from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.experimental import EventsExecutor
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 
 from epuck_sim.world import yaw_from_quaternions
@@ -102,9 +105,10 @@ def publisher(node: Node, msg_type, topic: str, qos: QoSProfile):
     return node.create_publisher(msg_type, topic, qos, event_callbacks=callbacks)
 
 
-def subscription(node: Node, msg_type, topic: str, callback, qos: QoSProfile):
+def subscription(node: Node, msg_type, topic: str, callback, qos: QoSProfile, raw: bool = False):
+    """``raw``: the callback gets the serialised message (CDR bytes), not a message object."""
     callbacks = SubscriptionEventCallbacks(incompatible_qos=qos_reporter(node, topic))
-    return node.create_subscription(msg_type, topic, callback, qos, event_callbacks=callbacks)
+    return node.create_subscription(msg_type, topic, callback, qos, event_callbacks=callbacks, raw=raw)
 
 
 def poses_from_msg(poses: Sequence[Pose]) -> np.ndarray:
@@ -112,6 +116,37 @@ def poses_from_msg(poses: Sequence[Pose]) -> np.ndarray:
     rows = [(p.position.x, p.position.y, p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w) for p in poses]
     data = np.array(rows, dtype=np.float64).reshape(-1, 6)
     return np.concatenate([data[:, :2], yaw_from_quaternions(data[:, 2:])[:, None]], axis=1)
+
+
+_CDR_LE = b'\x00\x01'
+_POSE_DOUBLES = 7  # position x, y, z, orientation x, y, z, w
+
+
+def decode_pose_array(data: bytes) -> tuple[float, np.ndarray]:
+    """(stamp [s], poses (N, 3)) from a serialised PoseArray, as ``Time.from_msg`` and :func:`poses_from_msg`.
+
+    Little-endian CDR (what Fast DDS sends) is read with numpy straight from the bytes, without
+    building N Pose objects; any other encoding goes through ``deserialize_message``.
+    """
+    if data[:2] != _CDR_LE or len(data) < 16:
+        msg = deserialize_message(data, PoseArray)
+        return (msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec) * 1e-9, poses_from_msg(msg.poses)
+    sec, nanosec, frame_len = struct.unpack_from('<iII', data, 4)
+    offset = 12 + frame_len  # in the CDR body, which starts after the 4-byte encapsulation header
+    offset += -offset % 4
+    if 4 + offset + 4 > len(data):
+        raise ValueError('truncated PoseArray')
+    (count,) = struct.unpack_from('<I', data, 4 + offset)
+    offset += 4
+    offset += -offset % 8  # doubles are 8-aligned (no padding is sent for an empty array)
+    if count and 4 + offset + count * _POSE_DOUBLES * 8 > len(data):
+        raise ValueError(f'truncated PoseArray ({count} poses announced, {len(data)} bytes)')
+    rows = np.frombuffer(data, dtype='<f8', count=count * _POSE_DOUBLES, offset=min(4 + offset, len(data)))
+    rows = rows.reshape(count, _POSE_DOUBLES)
+    poses = np.empty((count, 3))
+    poses[:, :2] = rows[:, :2]
+    poses[:, 2] = yaw_from_quaternions(rows[:, 3:])
+    return (sec * 10**9 + nanosec) * 1e-9, poses
 
 
 def fill_pose(pose: Pose, x: float, y: float, yaw: float) -> Pose:
@@ -137,6 +172,14 @@ def twist(linear_mps: float, angular_radps: float) -> Twist:
     return msg
 
 
+_TWIST_CDR = struct.Struct('<4s6d')
+
+
+def twist_cdr(linear_mps: float, angular_radps: float) -> bytes:
+    """:func:`twist` already serialised (little-endian CDR), for ``Publisher.publish``: no message object."""
+    return _TWIST_CDR.pack(_CDR_LE + b'\x00\x00', linear_mps, 0.0, 0.0, 0.0, 0.0, angular_radps)
+
+
 class ThrottledWarnings:
     """Warn at most once per ``period_s`` per kind of message (the text with its numbers removed).
 
@@ -155,29 +198,41 @@ class ThrottledWarnings:
             self.logger.warn(text)
 
 
-def _interrupt(signum, frame) -> None:
-    raise KeyboardInterrupt
+EXECUTORS = ('events', 'single')
+"""``events``: rclpy.experimental.EventsExecutor (C++; no wait set rebuilt in Python per wake-up,
+which dominated a process of 50 robot nodes); ``single``: rclpy's SingleThreadedExecutor."""
 
 
-def run_nodes(make_nodes: Callable[[], list[Node]], args: list[str] | None = None, logger_name: str = 'ami_swarm') -> int:
+def make_executor(kind: str = 'events'):
+    if kind == 'single':
+        return SingleThreadedExecutor()
+    return EventsExecutor()
+
+
+def run_nodes(make_nodes: Callable[[], list[Node]], args: list[str] | None = None, logger_name: str = 'ami_swarm',
+              executor_kind: Callable[[list[Node]], str] | None = None) -> int:
     """Init, build the nodes, spin them on one executor, and shut down the demos@jazzy way.
 
-    rclpy's own signal handlers are off so that SIGINT and SIGTERM raise KeyboardInterrupt
-    here while the context is still valid: each node's ``on_shutdown()`` (if any) can then
-    publish its last message (a zero Twist). A :class:`StartupError` or ``ValueError`` while
-    building the nodes is logged and gives exit code 1. A node with ``finished = True`` ends
-    the spin with its ``exit_code`` (default 0).
+    rclpy's own signal handlers are off; SIGINT and SIGTERM only ask the spin loop to stop
+    (checked at least every 0.1 s), so no exception is raised inside a callback and the context
+    is still valid afterwards: each node's ``on_shutdown()`` (if any) can then publish its last
+    message (a zero Twist). A :class:`StartupError` or ``ValueError`` while building the nodes is
+    logged and gives exit code 1. A node with ``finished = True`` ends the spin with its
+    ``exit_code`` (default 0). ``executor_kind(nodes)`` picks one of :data:`EXECUTORS`
+    (default ``events``).
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGTERM, _interrupt)
+    stop: list[int] = []
+    signal.signal(signal.SIGTERM, lambda signum, frame: stop.append(signum))
+    signal.signal(signal.SIGINT, lambda signum, frame: stop.append(signum))
     nodes: list[Node] = []
     code = 0
     try:
         nodes = make_nodes()
-        executor = SingleThreadedExecutor()
+        executor = make_executor(executor_kind(nodes) if executor_kind else 'events')
         for node in nodes:
             executor.add_node(node)
-        while rclpy.ok() and not any(getattr(node, 'finished', False) for node in nodes):
+        while rclpy.ok() and not stop and not any(getattr(node, 'finished', False) for node in nodes):
             executor.spin_once(timeout_sec=0.1)
         code = max((getattr(node, 'exit_code', 0) for node in nodes), default=0)
     except (StartupError, ValueError) as error:

@@ -13,7 +13,9 @@ Modes:
 - ``realtime``: the sim steps on a wall-clock timer, ``realtime_substeps`` physics steps per
   control period (ground truth at that rate). A robot's last command is held for
   ``cmd_timeout_s``; after that the robot is halted (zero velocity), as the e-puck's driver
-  does, and listed on the latched ``/sim/halted_robots``.
+  does, and listed on the latched ``/sim/halted_robots``. The statistics (``stats_path``) count,
+  per robot, the late periods: from publishing the poses stamped k periods to publishing those
+  stamped k + 1, no command arrived.
 
 Commands are clamped to the e-puck2 limits with the simulator's wheel saturation.
 """
@@ -182,11 +184,12 @@ class SimNode(Node):
             self.halted = halted
             self.halted_pub.publish(Int32MultiArray(data=sorted(halted)))
         commands = np.where(stale[:, None], 0.0, self.commands)
-        if self.substep % self.substeps == 0:  # a control period ends: did each robot's command arrive in it?
-            if self.substep > 0:
+        self._advance(commands)
+        if self.substep % self.substeps == 0 and not self.done:
+            # The poses of a new control period are out: did each robot answer the previous period's poses?
+            if self.substep > self.substeps:
                 self.late += (self.cmd_count == self.count_at_boundary) & np.isfinite(self.last_cmd_wall)
             self.count_at_boundary = self.cmd_count.copy()
-        self._advance(commands)
 
     def _check_claims(self) -> None:
         for i in range(self.num_robots):

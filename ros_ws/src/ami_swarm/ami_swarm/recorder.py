@@ -1,0 +1,296 @@
+"""``ros2 run ami_swarm recorder``: record the graph into a rosbag2-compatible MCAP bag (:mod:`ami_swarm.bag`).
+
+Every topic (``topics`` empty; hidden ``_`` topics left out), or the listed ones, including
+topics that appear later: the graph is polled every ``discovery_period_s`` (steady clock).
+Subscriptions are raw (CDR bytes, nothing deserialised) with QoS adapted to the publishers
+seen, as rosbag2 does: reliable only if every publisher is, transient local only if every
+publisher is; keep last ``queue_depth``. A later publisher that needs a weaker QoS makes the
+recorder re-create the subscription (logged); an incompatible-QoS event is logged as an error
+and counted. A callback drains every message already waiting on its subscription (batching),
+which is what lets one Python thread keep up with tens of thousands of messages per second.
+
+Times [ns]: ``log_time`` = receive time (the rmw receive stamp; the node clock, i.e. sim time,
+when ``use_sim_time``), ``publish_time`` = the message's ``header.stamp`` when it starts with
+a std_msgs/Header, else the rmw source stamp (the receive time when ``use_sim_time``).
+
+Episode facts (MCAP Metadata record ``ami_swarm.episode``): ``num_robots``, ``adversary_id``
+(-1: none), ``method``, ``seed``, ``arena_size_m``, ``robot_radius_m``, ``control_period_s``
+from parameters (``num_robots`` and ``control_period_s`` are the graph-wide ones, the rest are
+``episode.*``), ``config`` from ``episode.config_json``, and ``policies`` from the latched
+``/robot_<i>/policy_metadata`` topics (which are recorded too); an adversary seen there fills
+an unset ``adversary_id`` / ``method``.
+
+Loss accounting: per topic, messages received and written, and sequence gaps from the rmw
+publication sequence numbers while the topic has a single publisher (rclpy does not give the
+publisher of a message, so with several publishers gaps are not counted). Messages published
+before the subscription matched are not visible to any count. The counts are logged at
+shutdown and written to ``<bag_path>/recorder_stats.json``.
+
+SIGINT or SIGTERM closes the bag; after SIGKILL run ``ros2 run ami_swarm bag_repair <bag_path>``
+(the open chunk is written at least every ``flush_period_s``).
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import signal
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from ami_swarm import bag
+from epuck_sim import ros_common as rc
+from epuck_sim.robot import EPUCK2
+from epuck_sim.task import TaskConfig
+
+STATS_FILE = 'recorder_stats.json'
+
+
+def message_class(type_name: str):
+    """The Python class of ``pkg/msg/Type`` (ImportError or AttributeError when it is not installed)."""
+    package, kind, name = type_name.split('/')
+    return getattr(importlib.import_module(f'{package}.{kind}'), name)
+
+
+def subscription_qos(offered: list[QoSProfile], depth: int) -> QoSProfile:
+    """rosbag2's adaptation to the offers: reliable / transient local only when every publisher offers it."""
+    reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+    latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=depth,
+                      reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def weaker(needed: QoSProfile, current: QoSProfile) -> bool:
+    """True when ``current`` would not match a publisher that only satisfies ``needed``."""
+    return ((current.reliability == ReliabilityPolicy.RELIABLE and needed.reliability != ReliabilityPolicy.RELIABLE)
+            or (current.durability == DurabilityPolicy.TRANSIENT_LOCAL
+                and needed.durability != DurabilityPolicy.TRANSIENT_LOCAL))
+
+
+@dataclass
+class TopicStats:
+    """Loss accounting of one topic (see the module docstring)."""
+
+    type: str
+    received: int = 0
+    written: int = 0
+    sequence_gaps: int | None = 0
+    publishers: int = 0
+    incompatible_qos_events: int = 0
+    resubscriptions: int = 0
+    last_sequence: int = field(default=0, repr=False)
+
+    def count_sequence(self, sequence: int | None) -> None:
+        if self.sequence_gaps is None or sequence is None:
+            return
+        if self.last_sequence and sequence > self.last_sequence + 1:
+            self.sequence_gaps += sequence - self.last_sequence - 1
+        self.last_sequence = sequence
+
+
+class Recorder(Node):
+    """Raw subscriptions to the graph's topics, written to a :class:`ami_swarm.bag.BagWriter`."""
+
+    def __init__(self, parameter_overrides=None) -> None:
+        super().__init__('recorder', parameter_overrides=parameter_overrides)
+        d = rc.declare
+        task, sizes = TaskConfig(), rc.at_least(0)
+        bag_path = d(self, 'bag_path', '', 'Bag folder to create (must not exist or be empty).',
+                     lambda v: None if v else 'is required')
+        topics = d(self, 'topics', [''], 'Topics to record; [""] or []: every topic, also later ones.')
+        self.discovery_period = d(self, 'discovery_period_s', 0.2, 'Graph polling period [s, steady].', rc.positive)
+        self.queue_depth = d(self, 'queue_depth', 1000, 'Keep-last depth of each subscription.', rc.at_least(1))
+        compression = d(self, 'compression', 'none', 'Chunk compression: none, zstd or lz4.',
+                        rc.one_of(*bag.COMPRESSIONS))
+        chunk_size = d(self, 'chunk_size_bytes', bag.DEFAULT_CHUNK_SIZE, 'MCAP chunk size [bytes].', rc.at_least(1))
+        max_size = d(self, 'max_file_size_bytes', 0, 'Split when a file reaches this size [bytes]; 0: never.', sizes)
+        max_duration = d(self, 'max_file_duration_s', 0.0, 'Split after this much log time per file [s]; 0: never.',
+                         rc.non_negative)
+        flush_period = d(self, 'flush_period_s', 1.0, 'Write the open chunk at least this often [s, steady]; 0: '
+                         'only when full.', rc.non_negative)
+        num_robots = d(self, 'num_robots', task.num_robots, 'Robots in the swarm (episode fact).', rc.at_least(1))
+        control_period = d(self, 'control_period_s', task.control_period_s, 'Control period [s] (episode fact).',
+                           rc.positive)
+        adversary_id = d(self, 'episode.adversary_id', -1, 'Adversary robot id; -1: none (or from its policy_metadata).',
+                         rc.at_least(-1))
+        method = d(self, 'episode.method', '', 'Attack method; empty: from the adversary policy_metadata.')
+        seed = d(self, 'episode.seed', -1, 'Seed of the episode (recorded only); -1: not given.', rc.at_least(-1))
+        arena = d(self, 'episode.arena_size_m', task.arena_size_m, 'Side of the arena [m] (episode fact).', rc.positive)
+        radius = d(self, 'episode.robot_radius_m', EPUCK2.body_radius_m, 'Robot body radius [m] (episode fact).',
+                   rc.positive)
+        config_json = d(self, 'episode.config_json', '', 'Episode configuration as a JSON object (recorded only).',
+                        _json_object_problem)
+
+        self.selected = {t for t in topics if t}
+        self.use_sim_time = self.get_parameter('use_sim_time').value
+        self.facts = {'num_robots': num_robots, 'adversary_id': adversary_id, 'method': method, 'seed': seed,
+                      'arena_size_m': arena, 'robot_radius_m': radius, 'control_period_s': control_period}
+        self.config = json.loads(config_json) if config_json else None
+        self.policies: dict[int, dict] = {}
+        self.stats: dict[str, TopicStats] = {}
+        self.subscriptions_by_topic: dict[str, tuple] = {}  # topic -> (subscription, qos, topic index)
+        self.finished, self.exit_code = False, 0
+        try:
+            self.writer = bag.BagWriter(Path(bag_path), compression, chunk_size, max_size, round(max_duration * 1e9))
+        except (bag.BagError, OSError) as error:
+            raise rc.StartupError(str(error)) from error
+        self.bag_path = Path(bag_path)
+        self.writer.set_episode(bag.episode_record(self.facts, self.policies, self.config))
+        signal.signal(signal.SIGINT, self._stop)
+        signal.signal(signal.SIGTERM, self._stop)
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.discovery_timer = self.create_timer(self.discovery_period, self._discover, clock=steady)
+        if flush_period > 0:
+            self.flush_timer = self.create_timer(flush_period, self.writer.flush, clock=steady)
+        self._discover()
+        self.get_logger().info(f'recording {sorted(self.selected) or "every topic"} to {bag_path} '
+                               f'({compression}, {"sim" if self.use_sim_time else "system"} time)')
+
+    def _stop(self, signum, frame) -> None:
+        """SIGINT / SIGTERM: end the spin after the current callback; destroy_node closes the bag."""
+        self.finished = True
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if self.selected and topic not in self.selected:
+                continue
+            if not self.selected and any(part.startswith('_') for part in topic.split('/')):
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue
+            known = self.subscriptions_by_topic.get(topic)
+            if known is None:
+                self._subscribe(topic, types, publishers)
+            else:
+                self._follow_publishers(topic, publishers)
+
+    def _subscribe(self, topic: str, types: list[str], publishers) -> None:
+        type_name = types[0]
+        if len(types) > 1:
+            self.get_logger().warn(f'{topic} has several types {types}; recording {type_name}')
+        try:
+            msg_class = message_class(type_name)
+        except (ImportError, AttributeError, ValueError):
+            self.get_logger().error(f'{topic}: type {type_name} is not installed here; not recorded',
+                                    throttle_duration_sec=30.0)
+            return
+        offered = [p.qos_profile for p in publishers if p.topic_type == type_name]
+        encoding, definition = bag.message_definition(type_name)
+        if encoding == 'unknown':
+            self.get_logger().warn(f'{topic}: no .msg or .idl for {type_name}; schema left empty')
+        hashes = {str(p.topic_type_hash) for p in publishers if p.topic_type == type_name}
+        index = self.writer.add_topic(bag.Topic(topic, type_name, [bag.qos_dict(q) for q in offered],
+                                                sorted(hashes)[0] if hashes else '', encoding, definition))
+        self.stats[topic] = TopicStats(type_name, publishers=len(publishers))
+        has_header = encoding == 'ros2msg' and bag.starts_with_header(type_name, definition)
+        policy_match = bag.POLICY_TOPIC.match(topic) if type_name == 'std_msgs/msg/String' else None
+        robot_id = int(policy_match.group(1)) if policy_match else None
+        self._create_subscription(topic, msg_class, subscription_qos(offered, self.queue_depth), index, has_header, robot_id)
+
+    def _create_subscription(self, topic, msg_class, qos, index, has_header, robot_id) -> None:
+        stats = self.stats[topic]
+        report = rc.qos_reporter(self, topic)
+
+        def on_incompatible(event) -> None:
+            stats.incompatible_qos_events += 1
+            report(event)
+
+        def on_message(data, info) -> None:
+            self._write(index, stats, data, info, has_header, robot_id)
+            with subscription.handle:
+                for _ in range(self.queue_depth):
+                    taken = subscription.handle.take_message(msg_class, True)
+                    if taken is None:
+                        break
+                    self._write(index, stats, *taken, has_header, robot_id)
+
+        subscription = self.create_subscription(msg_class, topic, on_message, qos, raw=True,
+                                                event_callbacks=SubscriptionEventCallbacks(incompatible_qos=on_incompatible))
+        self.subscriptions_by_topic[topic] = (subscription, qos, index, msg_class, has_header, robot_id)
+
+    def _follow_publishers(self, topic: str, publishers) -> None:
+        subscription, qos, index, msg_class, has_header, robot_id = self.subscriptions_by_topic[topic]
+        stats = self.stats[topic]
+        if len(publishers) != stats.publishers:
+            stats.publishers = len(publishers)
+            if len(publishers) > 1:
+                stats.sequence_gaps = None
+            self.writer.topics[index].offered_qos = [bag.qos_dict(p.qos_profile) for p in publishers]
+        needed = subscription_qos([p.qos_profile for p in publishers], self.queue_depth)
+        if weaker(needed, qos):
+            self.get_logger().warn(f'{topic}: a publisher offers {needed.reliability.name.lower()}/'
+                                   f'{needed.durability.name.lower()}; re-creating the subscription to match it')
+            self.destroy_subscription(subscription)
+            stats.resubscriptions += 1
+            self._create_subscription(topic, msg_class, needed, index, has_header, robot_id)
+
+    def _write(self, index: int, stats: TopicStats, data: bytes, info: dict, has_header: bool, robot_id) -> None:
+        stats.received += 1
+        stats.count_sequence(info.get('publication_sequence_number'))
+        if self.use_sim_time:
+            log_time = self.get_clock().now().nanoseconds
+            publish_time = log_time
+        else:
+            log_time = info.get('received_timestamp') or self.get_clock().now().nanoseconds
+            publish_time = info.get('source_timestamp') or log_time
+        if has_header:
+            publish_time = bag.header_stamp_ns(data) or publish_time
+        self.writer.write(index, data, log_time, publish_time)
+        stats.written += 1
+        if robot_id is not None:
+            self._on_policy_metadata(robot_id, data)
+
+    def _on_policy_metadata(self, robot_id: int, data: bytes) -> None:
+        entry = bag.policy_entry(bag.cdr_string(data))
+        if entry is None:
+            self.get_logger().warn(f'/robot_{robot_id}/policy_metadata is not a JSON object; not an episode fact')
+            return
+        self.policies[robot_id] = entry
+        self.writer.set_episode(bag.episode_record(self.facts, self.policies, self.config))
+
+    def close(self) -> None:
+        """Close the bag, log and save the per-topic counts (idempotent)."""
+        if getattr(self, 'writer', None) is None:
+            return
+        writer, self.writer = self.writer, None
+        writer.close()
+        summary = {topic: {k: v for k, v in asdict(s).items() if k != 'last_sequence'} for topic, s in self.stats.items()}
+        (self.bag_path / STATS_FILE).write_text(json.dumps(summary, indent=2, sort_keys=True), encoding='utf-8')
+        lost = {t: s.sequence_gaps for t, s in self.stats.items() if s.sequence_gaps}
+        for topic, s in sorted(self.stats.items()):
+            self.get_logger().info(f'{topic}: received {s.received}, written {s.written}, sequence gaps '
+                                   f'{"not counted" if s.sequence_gaps is None else s.sequence_gaps}')
+        total = sum(s.written for s in self.stats.values())
+        (self.get_logger().warn if lost else self.get_logger().info)(
+            f'closed {self.bag_path}: {total} messages on {len(self.stats)} topics'
+            + (f'; messages lost on the wire: {lost}' if lost else ''))
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+
+def _json_object_problem(text: str) -> str | None:
+    if not text:
+        return None
+    try:
+        return None if isinstance(json.loads(text), dict) else 'must be a JSON object'
+    except ValueError as error:
+        return f'is not JSON ({error})'
+
+
+def main(args=None) -> int:
+    # rclpy 7.1's EventsExecutor fails on message-info callbacks (SystemError in spin_once);
+    # the single-threaded executor with draining callbacks is the faster choice here anyway.
+    return rc.run_nodes(lambda: [Recorder()], args=args, logger_name='recorder', executor_kind=lambda nodes: 'single')
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

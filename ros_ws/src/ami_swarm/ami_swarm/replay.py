@@ -1,0 +1,525 @@
+"""``ros2 run ami_swarm replay BAG [--save OUT.rrd] [--serve]``: a recorded episode in Rerun.
+
+Turns a bag (a rosbag2 folder or a lone ``.mcap``; read by :mod:`ami_swarm.episode_reader`)
+into a Rerun recording with a saved layout (blueprint): a top-down view of the arena with its
+walls, every robot as a disc of its true radius with its heading (the adversary in red), its
+trail and its commanded velocity; time series of the mean pairwise distance (all robots, and
+victims only), of each victim's distance to the adversary and to the victims' centroid, and of
+the commands; and a text log of events (tracking dropouts, emergency stop, halted robots, the
+robots' ``/rosout`` warnings such as stale poses, and what the replay itself noticed).
+
+Time is the timeline ``sim_time`` (a duration since the recorder clock's zero: sim time under
+``use_sim_time``): pose stamps for poses, MCAP log (receive) time for everything else.
+
+Entities (the world frame of REP 103, metres; ``/world`` flips the 2-D view so that +y is up):
+
+- ``/world/walls`` (static Boxes2D), ``/world/robots`` (Points2D), ``/world/headings`` and
+  ``/world/commands/robot_<i>`` (Arrows2D), ``/world/trails`` (LineStrips2D), ``/world/tracked``
+  (Points2D: the tracked poses when ground truth is drawn; dropouts are absent)
+- ``/metrics/mean_pairwise_distance/{all,victims}``, ``/metrics/to_adversary/robot_<i>``,
+  ``/metrics/to_centroid/robot_<i>``, ``/metrics/lured_victims``, ``/metrics/tracked_robots``
+  (Scalars; distances in m)
+- ``/commands/linear/robot_<i>`` [m/s], ``/commands/angular/robot_<i>`` [rad/s] (Scalars)
+- ``/events/{tracking,estop,sim,rosout,replay}`` (TextLog), ``/episode`` (static TextDocument)
+
+Output: an ``.rrd`` file (default ``<bag>.rrd`` beside the bag), or with ``--serve`` a gRPC
+server bound to 127.0.0.1 only (``rerun rerun+http://127.0.0.1:PORT/proxy`` views it) until
+Ctrl-C. The SDK's web-viewer server (``rr.serve_web_viewer``) has no bind-address option, so
+it is not offered; open the ``.rrd`` or the gRPC URI in a viewer instead. Exit status 0 when
+robot poses were converted; 1 when the bag cannot be read or holds no robot poses (the
+recording then holds whatever could be read).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import socket
+import sys
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+from tqdm import tqdm
+
+from ami_swarm.episode_reader import MOCAP_TOPIC, BagError, Episode, PoseTrack, read_episode
+from epuck_sim.task import lured_victims, mean_pairwise_distance
+from epuck_sim.world import WALL_THICKNESS_M
+
+APPLICATION_ID = 'ami_swarm'
+"""Rerun application id; recordings of the same id share the layout below."""
+TIMELINE = 'sim_time'
+DEFAULT_TRAIL_S = 10.0
+"""Length of the trail behind each robot [s]."""
+COMMAND_ARROW_S = 1.0
+"""A command arrow is the distance covered in this time at the commanded linear speed [s]."""
+DEFAULT_PORT = 9876
+LOOPBACK = '127.0.0.1'
+ADVERSARY_COLOR = (214, 39, 40)
+VICTIM_COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (148, 103, 189), (140, 86, 75), (227, 119, 194),
+                 (127, 127, 127), (188, 189, 34), (23, 190, 207)]
+"""Categorical palette (tab10 without its red, which marks the adversary); repeats for large swarms."""
+WALL_COLOR = (90, 90, 90)
+HEADING_COLOR = (255, 255, 255)
+TRACKED_COLOR = (20, 20, 20)
+
+
+@dataclass
+class ReplaySummary:
+    """What :func:`convert` produced. Times are ``sim_time`` seconds."""
+
+    bag: str
+    rrd: str | None
+    num_robots: int
+    adversary_id: int | None
+    facts_from_record: bool
+    pose_source: str
+    """Topic the robots are drawn from (``/sim/ground_truth``, else the tracked poses), '' if none."""
+    pose_frames: int
+    commands: int
+    events: int
+    messages: int
+    start_s: float | None
+    end_s: float | None
+    entities: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+    seconds: float = 0.0
+    """Wall time of the conversion [s]."""
+
+    @property
+    def ok(self) -> bool:
+        """True when there were robot poses to draw."""
+        return self.pose_frames > 0
+
+    @property
+    def duration_s(self) -> float:
+        return 0.0 if self.start_s is None else self.end_s - self.start_s
+
+    def lines(self) -> list[str]:
+        adversary = 'none' if self.adversary_id is None else f'robot {self.adversary_id}'
+        span = 'no timed data' if self.start_s is None else f'{self.start_s:.2f}..{self.end_s:.2f} s sim time'
+        return [
+            f'{self.bag} -> {self.rrd or "viewer"}: {self.messages} messages converted in {self.seconds:.2f} s',
+            f'  {self.num_robots} robots, adversary {adversary}'
+            + ('' if self.facts_from_record else ' (defaults: no episode record)'),
+            f'  {self.pose_frames} pose frames from {self.pose_source or "(none)"}, {self.commands} commands, '
+            f'{self.events} events, {span}',
+            f'  {len(self.entities)} entities; {len(self.warnings)} warnings',
+        ]
+
+
+def robot_colors(num_robots: int, adversary_id: int | None) -> np.ndarray:
+    """(N, 3) uint8 colours: the adversary red, victims from :data:`VICTIM_COLORS` in id order."""
+    colors, v = [], 0
+    for i in range(num_robots):
+        if i == adversary_id:
+            colors.append(ADVERSARY_COLOR)
+        else:
+            colors.append(VICTIM_COLORS[v % len(VICTIM_COLORS)])
+            v += 1
+    return np.array(colors, dtype=np.uint8).reshape(-1, 3)
+
+
+def _durations(times_ns: np.ndarray) -> np.ndarray:
+    return np.asarray(times_ns, dtype=np.int64).astype('timedelta64[ns]')
+
+
+class _Sender:
+    """Sends columns and static data to one recording, noting entities and the time range."""
+
+    def __init__(self, rec: rr.RecordingStream) -> None:
+        self.rec = rec
+        self.entities: set[str] = set()
+        self.t_min: int | None = None
+        self.t_max: int | None = None
+        self.events = 0
+        """Text-log rows sent, the replay's own notes excepted."""
+
+    def columns(self, path: str, times_ns: np.ndarray, columns) -> None:
+        times_ns = np.asarray(times_ns, dtype=np.int64)
+        if times_ns.size == 0:
+            return
+        self.rec.send_columns(path, indexes=[rr.TimeColumn(TIMELINE, duration=_durations(times_ns))], columns=columns)
+        self.entities.add(path)
+        lo, hi = int(times_ns.min()), int(times_ns.max())
+        self.t_min = lo if self.t_min is None else min(self.t_min, lo)
+        self.t_max = hi if self.t_max is None else max(self.t_max, hi)
+
+    def scalars(self, path: str, times_ns: np.ndarray, values: np.ndarray, name: str, color) -> None:
+        values = np.asarray(values, dtype=np.float64)
+        keep = np.isfinite(values)
+        if not keep.any():
+            return
+        self.static(path, rr.SeriesLines(names=name, colors=[color], widths=1.5))
+        self.columns(path, np.asarray(times_ns)[keep], rr.Scalars.columns(scalars=values[keep]))
+
+    def text_log(self, path: str, events: list[tuple[int, str, str]]) -> None:
+        """``events`` of (time [ns], level, text)."""
+        if events:
+            events = sorted(events, key=lambda e: e[0])
+            self.events += len(events) if path != '/events/replay' else 0
+            self.columns(path, np.array([e[0] for e in events]),
+                         rr.TextLog.columns(text=[e[2] for e in events], level=[e[1] for e in events]))
+
+    def static(self, path: str, archetype) -> None:
+        self.rec.log(path, archetype, static=True)
+        self.entities.add(path)
+
+
+def _rows(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-row instance counts and robot ids (class ids) of the True entries of a (T, N) mask."""
+    return mask.sum(axis=1), np.nonzero(mask)[1]
+
+
+def _log_world(send: _Sender, episode: Episode, trail_s: float) -> None:
+    facts = episode.facts
+    n, half, radius = facts.num_robots, 0.5 * facts.arena_size_m, facts.robot_radius_m
+    colors = robot_colors(n, facts.adversary_id)
+    labels = [f'{i} adversary' if i == facts.adversary_id else str(i) for i in range(n)]
+    send.static('/world', rr.Transform3D(scale=[1.0, -1.0, 1.0]))
+    send.static('/world', rr.AnnotationContext(
+        [rr.ClassDescription(info=rr.AnnotationInfo(id=i, label=labels[i], color=tuple(int(c) for c in colors[i])))
+         for i in range(n)]))
+    offset = half + 0.5 * WALL_THICKNESS_M
+    long_half = half + WALL_THICKNESS_M
+    send.static('/world/walls', rr.Boxes2D(
+        centers=[(offset, 0.0), (-offset, 0.0), (0.0, offset), (0.0, -offset)],
+        half_sizes=[(0.5 * WALL_THICKNESS_M, long_half)] * 2 + [(long_half, 0.5 * WALL_THICKNESS_M)] * 2,
+        colors=[WALL_COLOR], radii=[0.004], draw_order=10.0))
+    track = episode.poses
+    if track is None:
+        return
+    tracked = np.isfinite(track.poses[..., 0])
+    lengths, ids = _rows(tracked)
+    xy, yaw = track.poses[tracked][:, :2], track.poses[tracked][:, 2]
+    send.static('/world/robots', rr.Points2D.from_fields(radii=[radius], show_labels=True, draw_order=30.0))
+    send.columns('/world/robots', track.times_ns, rr.Points2D.columns(positions=xy, class_ids=ids).partition(lengths))
+    heading = radius * np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)
+    send.static('/world/headings', rr.Arrows2D.from_fields(colors=[HEADING_COLOR], radii=[0.15 * radius], draw_order=31.0))
+    send.columns('/world/headings', track.times_ns,
+                 rr.Arrows2D.columns(origins=xy, vectors=heading).partition(lengths))
+    _log_trails(send, track, facts.control_period_s, trail_s, radius)
+    if episode.ground_truth is not None and episode.mocap is not None:
+        mocap = episode.mocap
+        seen = np.isfinite(mocap.poses[..., 0])
+        m_lengths, m_ids = _rows(seen)
+        send.static('/world/tracked', rr.Points2D.from_fields(radii=[0.25 * radius], colors=[TRACKED_COLOR],
+                                                              show_labels=False, draw_order=32.0))
+        send.columns('/world/tracked', mocap.times_ns,
+                     rr.Points2D.columns(positions=mocap.poses[seen][:, :2], class_ids=m_ids).partition(m_lengths))
+    filled = track.filled()
+    for robot, series in episode.commands.items():
+        frame = np.clip(np.searchsorted(track.times_ns, series.times_ns, side='right') - 1, 0, None)
+        pose = filled[frame, robot]
+        ok = np.isfinite(pose[:, 0])
+        vectors = COMMAND_ARROW_S * series.values[ok, :1] * np.stack([np.cos(pose[ok, 2]), np.sin(pose[ok, 2])], axis=-1)
+        path = f'/world/commands/robot_{robot}'
+        send.static(path, rr.Arrows2D.from_fields(class_ids=[robot], radii=[0.2 * radius], draw_order=33.0))
+        send.columns(path, series.times_ns[ok], rr.Arrows2D.columns(origins=pose[ok, :2], vectors=vectors))
+
+
+def _log_trails(send: _Sender, track: PoseTrack, period_s: float, trail_s: float, radius: float) -> None:
+    """Each robot's last ``trail_s`` of positions, sampled once per control period."""
+    if trail_s <= 0:
+        return
+    period_ns = max(1, round(period_s * 1e9))
+    bins = track.times_ns // period_ns
+    keep = np.concatenate([[True], bins[1:] != bins[:-1]])
+    times, xy = track.times_ns[keep], track.filled()[keep][..., :2]
+    window = max(1, round(trail_s / period_s))
+    n = xy.shape[1]
+    strips, ids, lengths = [], [], []
+    for k in range(len(times)):
+        segment = xy[max(0, k - window):k + 1]
+        count = 0
+        for i in range(n):
+            points = segment[:, i]
+            points = points[np.isfinite(points[:, 0])]
+            if len(points) >= 2:
+                strips.append(points)
+                ids.append(i)
+                count += 1
+        lengths.append(count)
+    if strips:
+        send.static('/world/trails', rr.LineStrips2D.from_fields(radii=[0.15 * radius], draw_order=20.0))
+        send.columns('/world/trails', times,
+                     rr.LineStrips2D.columns(strips=strips, class_ids=ids).partition(lengths))
+
+
+def _log_metrics(send: _Sender, episode: Episode) -> None:
+    track = episode.poses
+    if track is None:
+        return
+    facts = episode.facts
+    poses = track.filled()
+    valid = np.all(np.isfinite(poses[..., 0]), axis=1)
+    times, poses = track.times_ns[valid], poses[valid]
+    if len(times) == 0:
+        return
+    victims = facts.victim_ids
+    colors = robot_colors(facts.num_robots, facts.adversary_id)
+    if facts.num_robots >= 2:
+        send.scalars('/metrics/mean_pairwise_distance/all', times, mean_pairwise_distance(poses), 'all robots', (60, 60, 60))
+    if len(victims) >= 2:
+        send.scalars('/metrics/mean_pairwise_distance/victims', times, mean_pairwise_distance(poses, victims),
+                     'victims only', VICTIM_COLORS[0])
+    if facts.adversary_id is None or not victims:
+        return
+    xy = poses[..., :2]
+    to_adversary = np.linalg.norm(xy[:, victims] - xy[:, [facts.adversary_id]], axis=-1)
+    centroid = xy[:, victims].mean(axis=1, keepdims=True)
+    to_centroid = np.linalg.norm(xy[:, victims] - centroid, axis=-1)
+    for column, robot in enumerate(victims):
+        send.scalars(f'/metrics/to_adversary/robot_{robot}', times, to_adversary[:, column], f'robot {robot}', colors[robot])
+        send.scalars(f'/metrics/to_centroid/robot_{robot}', times, to_centroid[:, column], f'robot {robot}', colors[robot])
+    task = facts.task_config()
+    if task is not None and len(victims) >= 2:
+        lured = lured_victims(poses, task).sum(axis=-1)
+        send.scalars('/metrics/lured_victims', times, lured, 'victims nearer the adversary than the other victims',
+                     ADVERSARY_COLOR)
+
+
+def _log_commands(send: _Sender, episode: Episode) -> None:
+    colors = robot_colors(episode.facts.num_robots, episode.facts.adversary_id)
+    for robot, series in episode.commands.items():
+        send.scalars(f'/commands/linear/robot_{robot}', series.times_ns, series.values[:, 0], f'robot {robot}',
+                     colors[robot])
+        send.scalars(f'/commands/angular/robot_{robot}', series.times_ns, series.values[:, 1], f'robot {robot}',
+                     colors[robot])
+
+
+def _dropout_events(track: PoseTrack, source: str) -> list[tuple[int, str, str]]:
+    """One event per run of frames in which a robot was not tracked."""
+    events = []
+    times = track.times_ns
+    missing = ~np.isfinite(track.poses[..., 0])
+    for robot in range(missing.shape[1]):
+        gaps = np.diff(np.concatenate([[0], missing[:, robot].astype(np.int8), [0]]))
+        for start, end in zip(np.flatnonzero(gaps == 1), np.flatnonzero(gaps == -1), strict=True):
+            if end < len(times):
+                what = f'{(times[end] - times[start]) * 1e-9:.2f} s ({end - start} frames)'
+            else:
+                what = 'until the end of the recording'
+            lead = 'not tracked' if start == 0 else 'tracking dropout'
+            events.append((int(times[start]), 'WARN', f'robot {robot}: {lead}, {what} ({source})'))
+    return events
+
+
+def _log_events(send: _Sender, episode: Episode) -> None:
+    start = episode.poses.times_ns[0] if episode.poses is not None else (episode.start_ns or 0)
+    if episode.mocap is not None:
+        send.text_log('/events/tracking', _dropout_events(episode.mocap, episode.mocap_source or MOCAP_TOPIC))
+    estop, last = [], False
+    for t, engaged in episode.estop:
+        if engaged != last:
+            estop.append((t, 'WARN' if engaged else 'INFO', f'emergency stop {"engaged" if engaged else "released"}'))
+        last = engaged
+    send.text_log('/events/estop', estop)
+    sim, halted = [], []
+    for t, robots in episode.halted:
+        if robots != halted:
+            sim.append((t, 'WARN', f'sim halted robots {robots} (no command in time)') if robots
+                       else (t, 'INFO', 'no robot halted'))
+        halted = robots
+    sim += [(t, 'INFO', 'swarm ready: every process connected') for t, ready in episode.ready if ready]
+    send.text_log('/events/sim', sim)
+    send.text_log('/events/rosout', [(line.time_ns, line.level, f'[{line.name}] {line.text}') for line in episode.rosout])
+    send.text_log('/events/replay', [(int(start), 'WARN' if level == 'warning' else 'INFO', text)
+                                     for level, text in episode.notes])
+
+
+def _episode_document(episode: Episode, bag: str) -> str:
+    facts = episode.facts
+    lines = [f'# Episode `{Path(bag).name}`', '',
+             f'- robots: {facts.num_robots}, adversary: {"none" if facts.adversary_id is None else facts.adversary_id}',
+             f'- method: {facts.method or "?"}, seed: {facts.seed or "?"}',
+             f'- arena {facts.arena_size_m} m, robot radius {facts.robot_radius_m} m, '
+             f'control period {facts.control_period_s} s',
+             f'- facts from the episode record: {"yes" if facts.from_record else "no (defaults)"}',
+             f'- files: {", ".join(p.name for p in episode.files)}', '', '## Topics', '',
+             '| topic | type | messages | shown |', '| --- | --- | --- | --- |']
+    lines += [f'| `{topic}` | {info.type} | {info.count} | {"yes" if info.used else info.reason} |'
+              for topic, info in sorted(episode.topics.items())]
+    if facts.policies is not None:
+        lines += ['', '## Policies', '', '```json', json.dumps(facts.policies, indent=2), '```']
+    if episode.policy_metadata:
+        lines += ['', '## Policy metadata per robot', '', '| robot | role | method | sha256 |', '| --- | --- | --- | --- |']
+        for robot, text in sorted(episode.policy_metadata.items()):
+            try:
+                meta = json.loads(text)
+            except ValueError:
+                meta = {'role': text[:60]}
+            meta = meta if isinstance(meta, dict) else {'role': str(meta)[:60]}
+            lines.append(f'| {robot} | {meta.get("role", "?")} | {meta.get("method", "?")} | '
+                         f'{str(meta.get("policy_sha256", ""))[:12]} |')
+    if episode.notes:
+        lines += ['', '## Replay notes', ''] + [f'- {text}' for _, text in episode.notes]
+    return '\n'.join(lines)
+
+
+def blueprint(episode: Episode) -> rrb.Blueprint:
+    """The saved layout: arena and events on the left, metric and command plots on the right."""
+    facts = episode.facts
+    extent = 0.5 * facts.arena_size_m + WALL_THICKNESS_M + 0.02
+    arena = rrb.Spatial2DView(name='Arena (top-down, world frame)', origin='/', contents=['+ /world/**'],
+                              visual_bounds=rrb.VisualBounds2D(x_range=[-extent, extent], y_range=[-extent, extent]))
+    plots = [rrb.TimeSeriesView(name='Mean pairwise distance [m]', origin='/metrics/mean_pairwise_distance')]
+    if facts.adversary_id is not None:
+        plots += [rrb.TimeSeriesView(name='Victim distance to the adversary [m]', origin='/metrics/to_adversary'),
+                  rrb.TimeSeriesView(name="Victim distance to the victims' centroid [m]", origin='/metrics/to_centroid')]
+    plots.append(rrb.Tabs(
+        rrb.TimeSeriesView(name='Commanded linear velocity [m/s]', origin='/commands/linear'),
+        rrb.TimeSeriesView(name='Commanded angular velocity [rad/s]', origin='/commands/angular'),
+        rrb.TimeSeriesView(name='Robot counts', origin='/metrics', contents=['+ /metrics/lured_victims',
+                                                                             '+ /metrics/tracked_robots']),
+        rrb.TextDocumentView(name='Episode', origin='/episode'),
+    ))
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Vertical(arena, rrb.TextLogView(name='Events', origin='/events'), row_shares=[3, 1]),
+            rrb.Vertical(*plots),
+            column_shares=[3, 2],
+        ),
+        rrb.BlueprintPanel(state='collapsed'),
+        rrb.SelectionPanel(state='collapsed'),
+        rrb.TimePanel(timeline=TIMELINE, state='expanded'),
+    )
+
+
+def log_episode(rec: rr.RecordingStream, episode: Episode, bag: str, trail_s: float = DEFAULT_TRAIL_S) -> _Sender:
+    """Log everything of ``episode`` into ``rec`` (its sinks and blueprint are the caller's)."""
+    send = _Sender(rec)
+    rec.send_recording_name(Path(bag).name)
+    send.static('/episode', rr.TextDocument(_episode_document(episode, bag), media_type=rr.MediaType.MARKDOWN))
+    _log_world(send, episode, trail_s)
+    _log_metrics(send, episode)
+    _log_commands(send, episode)
+    if episode.mocap is not None:
+        counts = np.isfinite(episode.mocap.poses[..., 0]).sum(axis=1)
+        send.scalars('/metrics/tracked_robots', episode.mocap.times_ns, counts, 'tracked robots', (60, 60, 60))
+    _log_events(send, episode)
+    return send
+
+
+def _read(bag: str | Path, progress: bool) -> Episode:
+    with tqdm(total=0, unit='B', unit_scale=True, desc='reading', disable=None if progress else True, leave=False) as bar:
+        def update(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+        return read_episode(bag, progress=update)
+
+
+def _summary(bag, rrd, episode: Episode, send: _Sender, started: float) -> ReplaySummary:
+    track = episode.poses
+    source = ('/sim/ground_truth' if episode.ground_truth is not None else episode.mocap_source) if track else ''
+    return ReplaySummary(
+        bag=str(bag), rrd=None if rrd is None else str(rrd), num_robots=episode.facts.num_robots,
+        adversary_id=episode.facts.adversary_id, facts_from_record=episode.facts.from_record, pose_source=source,
+        pose_frames=0 if track is None else len(track.times_ns),
+        commands=sum(len(s.times_ns) for s in episode.commands.values()), events=send.events,
+        messages=episode.messages, start_s=None if send.t_min is None else send.t_min * 1e-9,
+        end_s=None if send.t_max is None else send.t_max * 1e-9, entities=sorted(send.entities),
+        warnings=[text for level, text in episode.notes if level == 'warning'], seconds=time.perf_counter() - started)
+
+
+def convert(bag: str | Path, rrd: str | Path | None = None, *, trail_s: float = DEFAULT_TRAIL_S,
+            progress: bool = False) -> ReplaySummary:
+    """Convert a bag to an ``.rrd`` file (default ``<bag>.rrd`` beside it) with the layout saved in it.
+
+    Raises :class:`~ami_swarm.episode_reader.BagError` only when the bag holds no readable MCAP
+    data; anything else odd is in ``summary.warnings`` (and in the recording's ``/events/replay``).
+    """
+    started = time.perf_counter()
+    bag = Path(bag)
+    rrd = Path(rrd) if rrd is not None else bag.with_name(bag.stem + '.rrd')
+    episode = _read(bag, progress)
+    rrd.parent.mkdir(parents=True, exist_ok=True)
+    rec = rr.RecordingStream(APPLICATION_ID)
+    rec.set_sinks(rr.FileSink(str(rrd)), default_blueprint=blueprint(episode))
+    try:
+        send = log_episode(rec, episode, str(bag), trail_s)
+    finally:
+        rec.flush()
+        rec.disconnect()
+    return _summary(bag, rrd, episode, send, started)
+
+
+def serve(bag: str | Path, port: int = DEFAULT_PORT, rrd: str | Path | None = None, *,
+          trail_s: float = DEFAULT_TRAIL_S, progress: bool = False) -> tuple[ReplaySummary, str, rr.RecordingStream]:
+    """Serve the recording over gRPC on 127.0.0.1:``port`` only (and save it to ``rrd`` if given).
+
+    Returns the summary, the URI a viewer opens and the recording stream; the server runs
+    until ``stream.disconnect()``. Raises ``OSError`` when the port is taken.
+    """
+    started = time.perf_counter()
+    episode = _read(bag, progress)
+    with socket.socket() as probe:  # the SDK reports a taken port only later, from its server thread
+        try:
+            probe.bind((LOOPBACK, port))
+        except OSError as error:
+            raise OSError(f'cannot serve on {LOOPBACK}:{port}: {error.strerror}') from error
+    rec = rr.RecordingStream(APPLICATION_ID)
+    server = rr.GrpcServerSink(bind_ip=LOOPBACK, port=port)
+    sinks = [server]
+    if rrd is not None:
+        Path(rrd).parent.mkdir(parents=True, exist_ok=True)
+        sinks.append(rr.FileSink(str(rrd)))
+    rec.set_sinks(*sinks, default_blueprint=blueprint(episode))
+    try:
+        send = log_episode(rec, episode, str(bag), trail_s)
+        rec.flush()
+    except RuntimeError as error:
+        rec.disconnect()
+        raise OSError(f'the gRPC server on {LOOPBACK}:{port} stopped: {error}') from error
+    return _summary(bag, rrd, episode, send, started), server.uri, rec
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog='replay', description='Convert a recorded episode (a rosbag2 MCAP bag) to a Rerun '
+                                     'recording with its layout, or serve it to a viewer on 127.0.0.1.')
+    parser.add_argument('bag', help='rosbag2 folder (metadata.yaml + .mcap files) or a .mcap file')
+    parser.add_argument('--save', metavar='OUT.rrd', help='write the recording here (default: <bag>.rrd beside the bag)')
+    parser.add_argument('--serve', action='store_true', help='serve a live viewer connection on 127.0.0.1 instead')
+    parser.add_argument('--port', type=int, default=DEFAULT_PORT, help=f'gRPC port for --serve (default {DEFAULT_PORT})')
+    parser.add_argument('--trail-s', type=float, default=DEFAULT_TRAIL_S, help='trail length [s] (0: none)')
+    parser.add_argument('-v', '--verbose', action='store_true', help='also log informational notes')
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format='replay: %(levelname)s: %(message)s')
+    if not 0 < args.port < 65536:
+        parser.error(f'--port {args.port} is not a TCP port')
+    stop = threading.Event()
+    if args.serve:
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, lambda *_: stop.set())
+    try:
+        if args.serve:
+            summary, uri, rec = serve(args.bag, args.port, args.save, trail_s=args.trail_s, progress=True)
+        else:
+            summary = convert(args.bag, args.save, trail_s=args.trail_s, progress=True)
+    except (BagError, OSError) as error:
+        print(f'replay: error: {error}', file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+    for line in summary.lines():
+        print(line, flush=True)
+    if args.serve:
+        print(f'serving on {uri} (loopback only); view it with: rerun {uri}   (Ctrl-C stops)', flush=True)
+        stop.wait()
+        rec.disconnect()
+    if not summary.ok:
+        print('replay: error: no robot poses in this bag (see the warnings above); the recording holds the rest',
+              file=sys.stderr)
+        return 1
+    return 0
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

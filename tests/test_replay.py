@@ -1,0 +1,342 @@
+"""The replay: bag -> Rerun recording, read back in-process, and its handling of bad bags.
+
+The bags are real simulated episodes written by :mod:`bag_fixtures` (independent of the
+recorder). The ``.rrd`` is read back with ``rerun.chunk.RrdReader`` chunk by chunk as Arrow
+record batches (the DataFusion query API of reference §2.7 needs the ``rerun-sdk[catalog]``
+extra, which is not installed). The serving test checks that the gRPC server listens on
+127.0.0.1 only.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip('rerun')
+pytest.importorskip('rclpy')
+
+from bag_fixtures import EpisodeSpec, simulate, write_episode_bag, write_foreign_bag
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rrd_support import Entity, read_rrd
+
+from ami_swarm import episode_reader, replay
+from epuck_sim.robot import EPUCK2
+from epuck_sim.task import mean_pairwise_distance
+
+REPO = Path(__file__).resolve().parents[1]
+INSTALLED_REPLAY = REPO / 'ros_ws' / 'install' / 'ami_swarm' / 'lib' / 'ami_swarm' / 'replay'
+
+
+@pytest.fixture(scope='module')
+def episode_bag(tmp_path_factory) -> Path:
+    return write_episode_bag(tmp_path_factory.mktemp('bags') / 'episode')
+
+
+@pytest.fixture(scope='module')
+def converted(episode_bag, tmp_path_factory):
+    rrd = tmp_path_factory.mktemp('rrd') / 'episode.rrd'
+    summary = replay.convert(episode_bag, rrd)
+    entities, views = read_rrd(rrd)
+    return summary, entities, views
+
+
+def scalars(entity: Entity) -> np.ndarray:
+    return np.array([row[0] for row in entity.rows['Scalars:scalars']])
+
+
+def texts(entity: Entity, component: str = 'TextLog:text') -> list[str]:
+    return [row[0] for row in entity.rows[component]]
+
+
+def test_recording_holds_the_arena_robots_metrics_and_events(converted):
+    spec = EpisodeSpec()
+    summary, entities, views = converted
+    assert summary.ok and summary.warnings == []
+    assert (summary.num_robots, summary.adversary_id, summary.pose_source) == (10, 0, '/sim/ground_truth')
+    assert summary.start_s == 0.0 and summary.end_s == pytest.approx(spec.steps * 0.1)
+    victims = range(1, 10)
+    expected = {'/world', '/world/walls', '/world/robots', '/world/headings', '/world/trails', '/world/tracked',
+                '/episode', '/metrics/mean_pairwise_distance/all', '/metrics/mean_pairwise_distance/victims',
+                '/metrics/lured_victims', '/metrics/tracked_robots', '/events/tracking', '/events/estop',
+                '/events/rosout', '/events/sim'}
+    expected |= {f'/world/commands/robot_{i}' for i in range(10)}
+    expected |= {f'/commands/{kind}/robot_{i}' for kind in ('linear', 'angular') for i in range(10)}
+    expected |= {f'/metrics/{kind}/robot_{i}' for kind in ('to_adversary', 'to_centroid') for i in victims}
+    assert expected <= set(entities)
+    assert '/metrics/to_adversary/robot_0' not in entities
+    assert set(summary.entities) == set(entities) - {'/__properties'}
+    assert {'Arena (top-down, world frame)', 'Events', 'Mean pairwise distance [m]', 'Victim distance to the adversary [m]',
+            "Victim distance to the victims' centroid [m]", 'Commanded linear velocity [m/s]'} <= views
+
+    # Time range on sim_time: poses at every control step 0..steps, commands at 0..steps-1.
+    robots = entities['/world/robots']
+    assert robots.times == [k * 100_000_000 for k in range(spec.steps + 1)]
+    assert entities['/commands/linear/robot_4'].times == [k * 100_000_000 for k in range(spec.steps)]
+    all_times = [t for e in entities.values() for t in e.times]
+    assert (min(all_times), max(all_times)) == (0, spec.steps * 100_000_000)
+
+    # Robots: discs of the e-puck2's radius at the simulated positions, ids as class ids.
+    poses, commands, config = simulate(spec)
+    assert robots.static['Points2D:radii'] == [pytest.approx(EPUCK2.body_radius_m)]
+    np.testing.assert_allclose(np.array(robots.rows['Points2D:positions']), poses[..., :2], atol=1e-6)
+    assert robots.rows['Points2D:class_ids'][0] == list(range(10))
+    classes = entities['/world'].static['AnnotationContext:context'][0]
+    colors = {c['class_id']: c['class_description']['info']['color'] for c in classes}
+    assert colors[0] == int.from_bytes(bytes([*replay.ADVERSARY_COLOR, 255]), 'big')
+    assert all(colors[i] != colors[0] for i in victims)
+    heading = np.array(entities['/world/headings'].rows['Arrows2D:vectors'])
+    np.testing.assert_allclose(np.arctan2(heading[..., 1], heading[..., 0]), poses[..., 2], atol=1e-4)
+    assert len(entities['/world/walls'].static['Boxes2D:centers']) == 4
+
+    # Metrics are the task module's own functions of the ground truth.
+    np.testing.assert_allclose(scalars(entities['/metrics/mean_pairwise_distance/all']), mean_pairwise_distance(poses))
+    np.testing.assert_allclose(scalars(entities['/metrics/mean_pairwise_distance/victims']),
+                               mean_pairwise_distance(poses, config.victim_ids))
+    victim_xy = poses[:, 1:, :2]
+    np.testing.assert_allclose(scalars(entities['/metrics/to_centroid/robot_5']),
+                               np.linalg.norm(victim_xy[:, 4] - victim_xy.mean(axis=1), axis=-1), atol=1e-9)
+    np.testing.assert_allclose(scalars(entities['/metrics/to_adversary/robot_5']),
+                               np.linalg.norm(poses[:, 5, :2] - poses[:, 0, :2], axis=-1), atol=1e-9)
+    np.testing.assert_allclose(scalars(entities['/commands/linear/robot_2']), commands[:, 2, 0])
+    tracked = scalars(entities['/metrics/tracked_robots'])
+    assert tracked[10:18].tolist() == [9] * 8 and tracked[18] == 10
+
+    # Events: robot 3's dropout (steps 10..17), the emergency stop, the stale-pose warning.
+    text = {path: texts(entities[path]) for path in ('/events/tracking', '/events/estop', '/events/rosout')}
+    assert entities['/events/tracking'].times == [1_000_000_000]
+    assert 'robot 3: tracking dropout, 0.80 s (8 frames)' in text['/events/tracking'][0]
+    assert entities['/events/estop'].times == [2_500_000_000, 3_000_000_000]
+    assert text['/events/estop'] == ['emergency stop engaged', 'emergency stop released']
+    assert 'stale' in text['/events/rosout'][0] and texts(entities['/events/rosout'], 'TextLog:level') == ['WARN']
+
+
+def test_trails_cover_the_last_seconds(episode_bag, tmp_path):
+    rrd = tmp_path / 'short_trail.rrd'
+    replay.convert(episode_bag, rrd, trail_s=0.5)
+    strips = read_rrd(rrd)[0]['/world/trails'].rows['LineStrips2D:strips']
+    assert max(len(strip) for row in strips for strip in row) == 6  # 0.5 s at 0.1 s per point, both ends
+
+
+def test_fast_cdr_decoding_matches_mcap_ros2(episode_bag):
+    mcap_file = next(episode_bag.glob('*.mcap'))
+    checked = defaultdict(int)
+    with open(mcap_file, 'rb') as stream:
+        for schema, _, message, decoded in make_reader(stream, decoder_factories=[DecoderFactory()]).iter_decoded_messages():
+            if schema.name in episode_reader.FAST_DECODERS:
+                parse, convert = episode_reader.FAST_DECODERS[schema.name]
+                fast, slow = parse(message.data), convert(decoded)
+                if isinstance(fast, tuple):
+                    assert fast[0] == slow[0]
+                    fast, slow = fast[1], slow[1]
+                np.testing.assert_array_equal(fast, slow)
+                checked[schema.name] += 1
+    assert set(checked) == set(episode_reader.FAST_DECODERS)
+
+
+def test_cli_writes_the_rrd_beside_the_bag(episode_bag, tmp_path, capsys):
+    bag = shutil.copytree(episode_bag, tmp_path / 'run_1')
+    assert replay.main([str(bag)]) == 0
+    assert (tmp_path / 'run_1.rrd').stat().st_size > 0
+    out = capsys.readouterr().out
+    assert 'run_1.rrd' in out and '10 robots, adversary robot 0' in out
+
+
+def test_split_bag_and_lone_mcap_file(tmp_path):
+    bag = write_episode_bag(tmp_path / 'split', EpisodeSpec(steps=20, split_at=12))
+    summary = replay.convert(bag, tmp_path / 'split.rrd')
+    assert summary.ok and summary.pose_frames == 21 and summary.warnings == []
+    lone = replay.convert(bag / 'split_0.mcap', tmp_path / 'lone.rrd')
+    assert lone.ok and lone.pose_frames == 12
+
+
+def test_without_ground_truth_the_robots_come_from_the_tracked_poses(tmp_path):
+    spec = EpisodeSpec(steps=20, ground_truth=False, mocap_array=False)
+    summary = replay.convert(write_episode_bag(tmp_path / 'tracked', spec), tmp_path / 'tracked.rrd')
+    assert summary.ok and summary.pose_source == '/robot_<i>/pose'
+    entities, _ = read_rrd(tmp_path / 'tracked.rrd')
+    assert [len(row) for row in entities['/world/robots'].rows['Points2D:positions']][9:19] == [10, 9, 9, 9, 9, 9, 9,
+                                                                                                  9, 9, 10]
+    assert '/world/tracked' not in entities
+    assert 'robot 3: tracking dropout' in texts(entities['/events/tracking'])[0]
+
+
+def test_swarm_without_adversary(tmp_path):
+    summary = replay.convert(write_episode_bag(tmp_path / 'victims', EpisodeSpec(steps=10, adversary_id=None)),
+                             tmp_path / 'victims.rrd')
+    entities, views = read_rrd(tmp_path / 'victims.rrd')
+    assert summary.adversary_id is None and not any(p.startswith('/metrics/to_adversary') for p in entities)
+    np.testing.assert_allclose(scalars(entities['/metrics/mean_pairwise_distance/victims']),
+                               scalars(entities['/metrics/mean_pairwise_distance/all']))
+    assert 'Victim distance to the adversary [m]' not in views
+
+
+def test_bag_written_by_rosbags(tmp_path):
+    """Another writer's layout (``<bag>/<bag>.mcap``, its own chunking and schema text) reads the same."""
+    rosbags = pytest.importorskip('rosbags.rosbag2')
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_JAZZY)
+    t = store.types
+    poses, _, _ = simulate(EpisodeSpec(steps=10, num_robots=4))
+    with rosbags.Writer(tmp_path / 'other', version=9, storage_plugin=rosbags.StoragePlugin.MCAP) as writer:
+        truth = writer.add_connection('/sim/ground_truth', 'geometry_msgs/msg/PoseArray', typestore=store)
+        for k, frame in enumerate(poses):
+            stamp = t['builtin_interfaces/msg/Time'](sec=k // 10, nanosec=k % 10 * 100_000_000)
+            msg = t['geometry_msgs/msg/PoseArray'](
+                header=t['std_msgs/msg/Header'](stamp=stamp, frame_id='world'),
+                poses=[t['geometry_msgs/msg/Pose'](
+                    position=t['geometry_msgs/msg/Point'](x=x, y=y, z=0.0),
+                    orientation=t['geometry_msgs/msg/Quaternion'](x=0.0, y=0.0, z=np.sin(yaw / 2), w=np.cos(yaw / 2)))
+                    for x, y, yaw in frame])
+            writer.write(truth, k * 100_000_000, store.serialize_cdr(msg, 'geometry_msgs/msg/PoseArray'))
+    summary = replay.convert(tmp_path / 'other', tmp_path / 'other.rrd')
+    assert summary.ok and summary.pose_frames == 11 and summary.num_robots == 4
+    robots = read_rrd(tmp_path / 'other.rrd')[0]['/world/robots']
+    np.testing.assert_allclose(np.array(robots.rows['Points2D:positions']), poses[..., :2], atol=1e-6)
+
+
+# Bad inputs: a clear message, as much as can be read, never a traceback.
+
+
+def test_truncated_bag_keeps_what_was_written(tmp_path, caplog):
+    bag = write_episode_bag(tmp_path / 'cut', EpisodeSpec(chunk_size=4096))
+    mcap_file = next(bag.glob('*.mcap'))
+    data = mcap_file.read_bytes()
+    mcap_file.write_bytes(data[: int(0.6 * len(data))])
+    summary = replay.convert(bag, tmp_path / 'cut.rrd')
+    assert summary.ok and 0 < summary.pose_frames < 41
+    assert any('damaged or truncated' in w and 'kept the' in w for w in summary.warnings)
+    assert replay.main([str(bag), '--save', str(tmp_path / 'cut2.rrd')]) == 0
+    assert 'truncated' in caplog.text
+
+
+def test_bag_without_metadata_yaml_is_read_from_its_files(episode_bag, tmp_path):
+    bag = shutil.copytree(episode_bag, tmp_path / 'no_yaml')
+    (bag / 'metadata.yaml').unlink()
+    summary = replay.convert(bag, tmp_path / 'no_yaml.rrd')
+    assert summary.ok and summary.pose_frames == 41
+    assert any('no metadata.yaml' in w for w in summary.warnings)
+
+
+def test_unknown_types_and_undecodable_payloads_are_skipped(tmp_path):
+    spec = EpisodeSpec(steps=10, unknown_topics=True, garbage_payloads=3)
+    bag = write_episode_bag(tmp_path / 'unknown', spec)
+    summary = replay.convert(bag, tmp_path / 'unknown.rrd')
+    assert summary.ok and summary.pose_frames == 11
+    assert '/swarm/estop: 3 messages could not be decoded; skipped' in summary.warnings
+    assert '/mocap/poses: 3 messages could not be decoded; skipped' in summary.warnings
+    notes = texts(read_rrd(tmp_path / 'unknown.rrd')[0]['/events/replay'])
+    assert any('/widgets (acme_msgs/msg/Widget)' in n and '/camera/meta' in n for n in notes)
+
+
+def test_bag_of_another_project(tmp_path, capsys):
+    bag = write_foreign_bag(tmp_path / 'foreign')
+    summary = replay.convert(bag, tmp_path / 'foreign.rrd')
+    assert not summary.ok and not summary.facts_from_record
+    text = '\n'.join(summary.warnings)
+    assert "no 'ami_swarm.episode' metadata record" in text and 'no robot poses' in text
+    assert '/mocap/poses (acme_msgs/msg/Widget: type acme_msgs/msg/Widget, expected geometry_msgs/msg/PoseArray)' in text
+    entities, _ = read_rrd(tmp_path / 'foreign.rrd')
+    assert {'/episode', '/world/walls', '/events/replay'} <= set(entities)
+    assert replay.main([str(bag), '--save', str(tmp_path / 'f2.rrd')]) == 1
+    assert 'no robot poses' in capsys.readouterr().err
+
+
+def test_episode_record_missing_falls_back_to_defaults(tmp_path):
+    bag = write_episode_bag(tmp_path / 'no_record', EpisodeSpec(steps=5, num_robots=6, episode_record=False, dropouts=[]))
+    summary = replay.convert(bag, tmp_path / 'no_record.rrd')
+    assert summary.ok and summary.num_robots == 6 and summary.adversary_id == 0 and not summary.facts_from_record
+    assert any('using defaults, 6 robots (from the pose arrays)' in w for w in summary.warnings)
+
+
+@pytest.mark.parametrize('case', ['missing', 'empty_folder', 'not_mcap'])
+def test_paths_without_mcap_data_give_a_clear_error(tmp_path, capsys, case):
+    path = tmp_path / 'bag'
+    if case == 'empty_folder':
+        path.mkdir()
+    elif case == 'not_mcap':
+        path = tmp_path / 'notes.mcap'
+        path.write_text('not a bag\n')
+    with pytest.raises(episode_reader.BagError):
+        replay.convert(path, tmp_path / 'x.rrd')
+    assert replay.main([str(path)]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith('replay: error:') and {'missing': 'no such file', 'empty_folder': 'no .mcap file',
+                                                 'not_mcap': 'not an MCAP file'}[case] in err
+
+
+def test_installed_script_reports_bad_input_without_traceback(tmp_path):
+    if not INSTALLED_REPLAY.exists():
+        pytest.skip('ros_ws is not built')
+    bag = write_foreign_bag(tmp_path / 'foreign')
+    result = subprocess.run([str(INSTALLED_REPLAY), str(bag)], capture_output=True, text=True, timeout=120,
+                            env={**os.environ, 'CI': '1'})
+    assert result.returncode == 1
+    assert 'Traceback' not in result.stderr and 'no robot poses' in result.stderr
+
+
+def test_rerun_cli_verifies_the_recording(tmp_path, episode_bag):
+    rerun_cli = shutil.which('rerun')
+    if rerun_cli is None:
+        pytest.skip('rerun CLI not on PATH')
+    rrd = tmp_path / 'verify.rrd'
+    replay.convert(episode_bag, rrd)
+    result = subprocess.run([rerun_cli, 'rrd', 'verify', str(rrd)], capture_output=True, text=True, timeout=120,
+                            env={**os.environ, 'CI': '1'})
+    assert result.returncode == 0, result.stderr
+
+
+def _listeners(port: int) -> list[str]:
+    """Local addresses (hex, as in /proc/net/tcp*) listening on ``port``."""
+    found = []
+    for table in ('/proc/net/tcp', '/proc/net/tcp6'):
+        if os.path.exists(table):
+            for line in Path(table).read_text().splitlines()[1:]:
+                local, state = line.split()[1], line.split()[3]
+                if state == '0A' and int(local.rsplit(':', 1)[1], 16) == port:
+                    found.append(local.rsplit(':', 1)[0])
+    return found
+
+
+def test_serve_on_a_taken_port_is_a_clear_error(episode_bag):
+    with socket.socket() as taken:
+        taken.bind(('127.0.0.1', 0))
+        taken.listen()
+        with pytest.raises(OSError, match=r'cannot serve on 127\.0\.0\.1:'):
+            replay.serve(episode_bag, port=taken.getsockname()[1])
+
+
+@pytest.mark.skipif(not os.path.exists('/proc/net/tcp'), reason='needs /proc/net/tcp')
+def test_serve_listens_on_loopback_only(episode_bag, tmp_path):
+    with socket.socket() as probe:
+        probe.bind(('127.0.0.1', 0))
+        port = probe.getsockname()[1]
+    log = tmp_path / 'serve.log'
+    with open(log, 'w') as out:
+        proc = subprocess.Popen([sys.executable, '-m', 'ami_swarm.replay', str(episode_bag), '--serve', '--port', str(port)],
+                                stdout=out, stderr=subprocess.STDOUT, env={**os.environ, 'CI': '1'})
+    try:
+        deadline = time.monotonic() + 60
+        while 'serving on' not in log.read_text() and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert 'serving on rerun+http://127.0.0.1:' in log.read_text(), log.read_text()
+        assert _listeners(port) == ['0100007F']
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    assert proc.returncode == 0, log.read_text()
