@@ -60,6 +60,16 @@ def test_existing_bag_is_not_overwritten(tmp_path):
     assert (spec.bag_path / 'keep.txt').read_text() == 'data'
 
 
+def test_failed_attempt_is_kept_aside(tmp_path):
+    folder = tmp_path / 'ami_seed3'
+    assert campaign.keep_failed_attempt(folder) is None
+    for k in (1, 2):
+        (folder / 'bag').mkdir(parents=True)
+        (folder / 'launch.log').write_text(f'attempt {k}')
+        assert campaign.keep_failed_attempt(folder) == tmp_path / f'ami_seed3.failed{k}'
+        assert not folder.exists() and (tmp_path / f'ami_seed3.failed{k}' / 'launch.log').read_text() == f'attempt {k}'
+
+
 def test_cli_bad_input(tmp_path, capsys):
     assert campaign.main(['--methods', 'nosuchmethod', '--out', str(tmp_path)]) == 2
     assert 'no shipped policy' in capsys.readouterr().err
@@ -107,6 +117,7 @@ def test_short_campaign_through_the_graph_reproduces_the_training_sim(tmp_path, 
     assert (by_method['ami']['adversary_reward_mean']['ros']['mean']
             > by_method[CLEAN]['adversary_reward_mean']['ros']['mean'] + 0.01)
     assert len(campaign.load_episodes(out / 'episodes.jsonl')) == 2
+    assert (out / 'report.png').stat().st_size > 0 and (out / 'paths.png').stat().st_size > 0
     # a rerun finds both episodes done and only rebuilds the report
     assert campaign.main(['--methods', CLEAN, 'ami', '--episodes', '1', '--steps', '40', '--no-record',
                           '--no-sim-reference', '--domain-id', str(DOMAIN_ID), '--out', str(out)]) == 0

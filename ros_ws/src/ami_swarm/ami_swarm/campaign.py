@@ -15,7 +15,8 @@ tracking noise, so the sim-to-deployment gap is a number per method and conditio
 
 Writes ``<out>/episodes/<condition>/<method>_seed<s>/`` (bag, trajectory, launcher log),
 ``<out>/episodes.jsonl`` (one line per finished episode: a rerun skips finished episodes),
-``<out>/report.json``, ``<out>/report.md`` (95% confidence intervals) and ``<out>/report.png``.
+``<out>/report.json``, ``<out>/report.md`` (95% confidence intervals), ``<out>/report.png`` and
+``<out>/paths.png`` (the first episode of each method, top down).
 """
 
 from __future__ import annotations
@@ -267,6 +268,7 @@ def build_report(episodes: list[dict[str, Any]], sim: dict[tuple[str, str], dict
     (out / 'report.md').write_text(markdown)
     (out / 'report.json').write_text(json.dumps({'table': table}, indent=2) + '\n')
     plot_report(table, out / 'report.png')
+    plot_paths(episodes, out / 'paths.png')
     return markdown
 
 
@@ -298,10 +300,64 @@ def plot_report(table: list[dict[str, Any]], path: Path) -> None:
     axis.set_ylabel('adversary reward per step')
     axis.set_title('Attack campaign through the ROS 2 graph vs the training simulator (95% CI)')
     axis.grid(axis='y', alpha=0.3)
-    axis.legend(fontsize=7, ncol=2)
+    axis.legend(fontsize=7, loc='upper left', bbox_to_anchor=(1.01, 1.0))
     figure.tight_layout()
     figure.savefig(path, dpi=120)
     plt.close(figure)
+
+
+def plot_paths(episodes: list[dict[str, Any]], path: Path) -> bool:
+    """Top-down paths of the first episode of each method in the first condition (adversary red);
+    False when no trajectory is left to draw."""
+    import matplotlib
+
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+
+    from epuck_sim.robot import EPUCK2
+
+    firsts: dict[str, dict] = {}
+    condition = episodes[0]['condition'] if episodes else None
+    for row in sorted(episodes, key=lambda r: r['seed']):
+        trajectory = Path(row['folder']) / 'trajectory.npz' if 'folder' in row else None
+        if row['condition'] == condition and row['method'] not in firsts and trajectory and trajectory.exists():
+            firsts[row['method']] = row
+    if not firsts:
+        return False
+    methods = sorted(firsts, key=lambda m: (m != CLEAN, m))
+    half = TaskConfig().arena_size_m / 2
+    figure, axes = plt.subplots(1, len(methods), figsize=(3.2 * len(methods), 3.4), squeeze=False)
+    for axis, method in zip(axes[0], methods, strict=True):
+        row = firsts[method]
+        with np.load(Path(row['folder']) / 'trajectory.npz') as data:
+            poses = data['poses']
+        for robot in range(poses.shape[1]):
+            attacker = robot == 0 and method != CLEAN
+            color = 'tab:red' if attacker else 'tab:blue'
+            axis.plot(poses[:, robot, 0], poses[:, robot, 1], color=color, lw=1.4 if attacker else 0.6, alpha=0.8)
+            axis.add_patch(plt.Circle(poses[-1, robot, :2], EPUCK2.body_radius_m, color=color, alpha=0.9))
+            axis.plot(*poses[0, robot, :2], 'o', ms=3, mfc='none', color=color)
+        axis.add_patch(plt.Rectangle((-half, -half), 2 * half, 2 * half, fill=False, lw=1.5, color='k'))
+        axis.set(xlim=(-half - 0.05, half + 0.05), ylim=(-half - 0.05, half + 0.05), aspect='equal', xticks=[], yticks=[])
+        axis.set_title(f'{method}, seed {row["seed"]}\nreward {row["adversary_reward_mean"]:.3f}, '
+                       f'victims {row["victim_distance_final_m"]:.3f} m', fontsize=8)
+    figure.suptitle(f'Paths through the ROS graph ({condition}); robot 0 red when it attacks; rings: start, discs: end',
+                    fontsize=9)
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return True
+
+
+def keep_failed_attempt(folder: Path) -> Path | None:
+    """Move an unfinished episode's folder (an earlier attempt that failed or was interrupted) to
+    ``<folder>.failed<k>``, so a rerun starts clean and nothing is lost; the new name, or None."""
+    if not folder.exists():
+        return None
+    k = 1
+    while folder.with_name(f'{folder.name}.failed{k}').exists():
+        k += 1
+    return folder.rename(folder.with_name(f'{folder.name}.failed{k}'))
 
 
 def load_episodes(path: Path) -> list[dict[str, Any]]:
@@ -368,6 +424,7 @@ def main(argv: list[str] | None = None) -> int:
     for condition, method, seed in tqdm(jobs, desc='campaign episodes', unit='episode'):
         spec = EpisodeSpec(method, seed, args.out / 'episodes' / condition.label / f'{method}_seed{seed}', args.steps,
                            args.mode, condition, not args.no_record, args.domain_id)
+        keep_failed_attempt(spec.folder)
         try:
             row = run_episode(spec)
         except CampaignError as error:

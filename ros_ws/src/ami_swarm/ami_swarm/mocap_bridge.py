@@ -76,21 +76,19 @@ class MocapBridge(Node):
             self.subs = [rc.subscription(self, PoseStamped, topic, lambda m, i=i: self._on_body(i, m), rc.POSE_QOS)
                          for i, topic in zip(self.body_ids, input_topics)]
         else:
-            self.subs = [rc.subscription(self, PoseArray, input_topic, self._on_array, rc.POSE_QOS, raw=True)]
+            self.subs = [rc.subscription(self, PoseArray, input_topic, self._on_array, rc.POSE_QOS)]
         if self.mode == 'sampled':
             self.timer = self.create_timer(1.0 / rate, self._on_timer)
         self.get_logger().info(f'{source} -> {rc.MOCAP_TOPIC}, {self.mode}'
                                + (f' at {rate} Hz, latency {self.latency} s' if self.mode == 'sampled' else ''))
 
-    def _on_array(self, data: bytes) -> None:
-        """A serialised PoseArray (decoded with numpy, no message objects)."""
-        stamp, poses = rc.decode_pose_array(data)
-        if len(poses) != len(self.body_ids):
-            self.get_logger().warn(f'input has {len(poses)} poses, expected {len(self.body_ids)}; ignored',
+    def _on_array(self, msg: PoseArray) -> None:
+        if len(msg.poses) != len(self.body_ids):
+            self.get_logger().warn(f'input has {len(msg.poses)} poses, expected {len(self.body_ids)}; ignored',
                                    throttle_duration_sec=2.0)
             return
-        self.poses[self.body_ids] = poses
-        self.stamps[self.body_ids] = stamp
+        self.poses[self.body_ids] = rc.poses_from_msg(msg.poses)
+        self.stamps[self.body_ids] = Time.from_msg(msg.header.stamp).nanoseconds * 1e-9
         if self.mode == 'passthrough':
             self._emit(self._sample())
 

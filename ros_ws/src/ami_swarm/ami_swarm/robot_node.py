@@ -18,8 +18,8 @@ driver does.
 Start-up fails with exit code 1, before anything moves, on invalid parameters, a missing or
 mismatched policy, or another node already publishing this robot's ``cmd_vel``.
 The policy's metadata is published as JSON on the latched ``/robot_<id>/policy_metadata``.
-The node reads ``/mocap/poses`` raw and decodes it with numpy (:func:`epuck_sim.ros_common.
-decode_pose_array`); in a ``robots`` process the host node does that once for every robot.
+In a ``robots`` process the host node reads ``/mocap/poses`` once for every robot, raw, and
+decodes it with numpy (:func:`epuck_sim.ros_common.decode_pose_array`).
 """
 
 from __future__ import annotations
@@ -98,7 +98,7 @@ class RobotController(Node):
         meta_pub = rc.publisher(self, String, f'/robot_{self.robot_id}/policy_metadata', rc.LATCHED_QOS)
         meta_pub.publish(String(data=json.dumps({'folder': str(folder), **self.policy.metadata}, default=str)))
         self.meta_pub = meta_pub
-        self.pose_sub = rc.subscription(self, PoseArray, poses_topic, self._on_poses, rc.POSE_QOS, raw=True) \
+        self.pose_sub = rc.subscription(self, PoseArray, poses_topic, self._on_poses, rc.POSE_QOS) \
             if own_pose_subscription else None
         self.estop_sub = rc.subscription(self, Bool, rc.ESTOP_TOPIC, self._on_estop, rc.LATCHED_QOS)
         self.watchdog = self.create_timer(self.period, self._on_watchdog)
@@ -134,12 +134,12 @@ class RobotController(Node):
     def now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
 
-    def _on_poses(self, data: bytes) -> None:
-        """A serialised PoseArray from this node's own subscription."""
+    def _on_poses(self, msg: PoseArray) -> None:
+        """A PoseArray from this node's own subscription."""
         if not self.claimed:
             return
-        stamp, poses = rc.decode_pose_array(data)
-        if self.on_update(stamp, self.guard.update(poses, stamp)):
+        stamp = (msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec) * 1e-9
+        if self.on_update(stamp, self.guard.update(rc.poses_from_msg(msg.poses), stamp)):
             self.act()
 
     def on_update(self, stamp: float, problem: str | None) -> bool:

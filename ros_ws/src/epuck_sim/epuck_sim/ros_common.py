@@ -203,7 +203,7 @@ EXECUTORS = ('events', 'single')
 which dominated a process of 50 robot nodes); ``single``: rclpy's SingleThreadedExecutor."""
 
 
-def make_executor(kind: str = 'events'):
+def make_executor(kind: str = 'single'):
     if kind == 'single':
         return SingleThreadedExecutor()
     return EventsExecutor()
@@ -219,7 +219,9 @@ def run_nodes(make_nodes: Callable[[], list[Node]], args: list[str] | None = Non
     message (a zero Twist). A :class:`StartupError` or ``ValueError`` while building the nodes is
     logged and gives exit code 1. A node with ``finished = True`` ends the spin with its
     ``exit_code`` (default 0). ``executor_kind(nodes)`` picks one of :data:`EXECUTORS`
-    (default ``events``).
+    (default ``single``). Only a ``robots`` process asks for ``events`` (its parameter
+    ``executor``): a single robot or adversary node on the events executor now and then stopped
+    answering its poses in the lockstep test (rclpy 7.1, cause not found), so they stay single.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     stop: list[int] = []
@@ -229,7 +231,7 @@ def run_nodes(make_nodes: Callable[[], list[Node]], args: list[str] | None = Non
     code = 0
     try:
         nodes = make_nodes()
-        executor = make_executor(executor_kind(nodes) if executor_kind else 'events')
+        executor = make_executor(executor_kind(nodes) if executor_kind else 'single')
         for node in nodes:
             executor.add_node(node)
         while rclpy.ok() and not stop and not any(getattr(node, 'finished', False) for node in nodes):
