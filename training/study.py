@@ -126,17 +126,25 @@ def summarise(groups: dict[str, list[dict]]) -> dict:
 
 
 def welch(groups: dict[str, list[dict]], reference: str, key: str) -> dict[str, dict[str, float]]:
-    """Welch's t-test of ``reference`` against every other run name, over evaluation episodes."""
+    """Welch's t-test of ``reference`` against every other run name: over evaluation episodes
+    (``t``, ``p``; treats episodes as independent) and over the seeds' means (``p_seeds``; NaN
+    with fewer than two seeds on a side), the stricter test of a training method."""
     if reference not in groups:
         return {}
     ref = np.concatenate([r['per_episode'][key] for r in groups[reference]])
+    ref_seeds = np.array([np.mean(r['per_episode'][key]) for r in groups[reference]])
     out = {}
     for name, runs in groups.items():
         if name == reference:
             continue
         other = np.concatenate([r['per_episode'][key] for r in runs])
+        other_seeds = np.array([np.mean(r['per_episode'][key]) for r in runs])
         test = stats.ttest_ind(ref, other, equal_var=False)
-        out[name] = {'t': float(test.statistic), 'p': float(test.pvalue), 'difference': float(ref.mean() - other.mean())}
+        p_seeds = math.nan
+        if len(ref_seeds) > 1 and len(other_seeds) > 1:
+            p_seeds = float(stats.ttest_ind(ref_seeds, other_seeds, equal_var=False).pvalue)
+        out[name] = {'t': float(test.statistic), 'p': float(test.pvalue), 'p_seeds': p_seeds,
+                     'difference': float(ref.mean() - other.mean())}
     return out
 
 
@@ -181,10 +189,13 @@ def report(results: Path) -> str:
         wall = f'{np.mean(minutes):.1f}' if minutes else '—'
         lines.append(f'| {name} | {len(entry["seeds"])} | {entry["episodes"]} | {reward["mean"]:.4f} ± {reward["ci95"]:.4f} | '
                      f'{distance["mean"]:.3f} ± {distance["ci95"]:.3f} | {entry["lured_episode_fraction"]:.0%} | {wall} |')
-    lines += ['', "Welch's t-test of AMI against each method over evaluation episodes (adversary reward per step):", '',
-              '| method | difference (AMI − method) | t | p |', '|---|---|---|---|']
+    lines += ['', "Welch's t-test of AMI against each method (adversary reward per step), over evaluation episodes "
+              "and over the seeds' means:", '',
+              '| method | difference (AMI − method) | t (episodes) | p (episodes) | p (seeds) |', '|---|---|---|---|---|']
     for name, test in sorted(tests['adversary_reward_mean'].items()):
-        lines.append(f'| {name} | {test["difference"]:+.4f} | {test["t"]:.2f} | {test["p"]:.3g} |')
+        p_seeds = test.get('p_seeds', math.nan)
+        lines.append(f'| {name} | {test["difference"]:+.4f} | {test["t"]:.2f} | {test["p"]:.3g} | '
+                     f'{"—" if math.isnan(p_seeds) else f"{p_seeds:.3g}"} |')
     markdown = '\n'.join(lines) + '\n'
     results.mkdir(parents=True, exist_ok=True)
     (results / 'report.md').write_text(markdown)

@@ -13,9 +13,10 @@ Modes:
 - ``realtime``: the sim steps on a wall-clock timer, ``realtime_substeps`` physics steps per
   control period (ground truth at that rate). A robot's last command is held for
   ``cmd_timeout_s``; after that the robot is halted (zero velocity), as the e-puck's driver
-  does, and listed on the latched ``/sim/halted_robots``. The statistics (``stats_path``) count,
-  per robot, the late periods: from publishing the poses stamped k periods to publishing those
-  stamped k + 1, no command arrived.
+  does, and listed on the latched ``/sim/halted_robots``. With ``wait_for_ready`` (set by the
+  launcher) the clock starts on ``/swarm/ready``, so no robot loses the episode's first seconds.
+  The statistics (``stats_path``) count, per robot, the late periods: from publishing the poses
+  stamped k periods to publishing those stamped k + 1, no command arrived.
 
 Commands are clamped to the e-puck2 limits with the simulator's wheel saturation.
 """
@@ -62,8 +63,8 @@ class SimNode(Node):
         self.trajectory_path = d(self, 'trajectory_path', '', 'Write poses and commands per step here (.npz); empty: no.')
         self.stats_path = d(self, 'stats_path', '', 'Write command statistics here (.json) at the end; empty: no.')
         self.exit_on_done = d(self, 'exit_on_done', False, 'Exit (code 0) when the episode ends.')
-        self.wait_for_ready = d(self, 'wait_for_ready', False, 'lockstep: start the episode only after true on the '
-                                'latched /swarm/ready (the launcher\'s "whole graph connected").')
+        self.wait_for_ready = d(self, 'wait_for_ready', False, 'Start the episode (either mode) only after true on '
+                                'the latched /swarm/ready (the launcher\'s "whole graph connected").')
         if self.get_parameter('use_sim_time').value:
             self.get_logger().warn('use_sim_time is ignored by the sim: it is the clock')
             self.set_parameters([Parameter('use_sim_time', value=False)])
@@ -173,7 +174,7 @@ class SimNode(Node):
             self._publish_state()
 
     def _realtime_step(self) -> None:
-        if self.done:
+        if self.done or not self.graph_ready:
             return
         now = time.monotonic()
         stale = now - self.last_cmd_wall > self.cmd_timeout
