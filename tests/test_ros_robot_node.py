@@ -6,8 +6,6 @@ Poses are published by a test node on ``/mocap/poses``; commands are read from
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 
@@ -53,7 +51,7 @@ def graph(artifacts):
         executor.add_node(node)
         executor.add_node(tester)
         spin_until(executor, lambda: tester.count_subscribers(rc.MOCAP_TOPIC) and tester.count_publishers(
-            rc.cmd_vel_topic(ROBOT)), 10, 'discovery')
+            rc.cmd_vel_topic(ROBOT)) and node.connected(), 10, 'discovery')
         yield node, tester, executor, commands, logs
         executor.shutdown()
         node.destroy_node()
@@ -178,41 +176,20 @@ def test_pose_guard_rules():
     assert 'robots [1]' in guard.current(1.6)[1]
 
 
-def test_a_tick_asked_again_is_answered_again(artifacts):
-    """The lockstep sim republishes a tick it has no answer for (a first answer can be lost while
-    DDS still matches the publisher): a pose message with the stamp already acted on, arriving
-    REPEAT_ANSWER_AFTER_S later, gets the same command again; an immediate repeat (a tracker's
-    duplicate frame in real time) does not."""
-    from ami_swarm.robot_node import REPEAT_ANSWER_AFTER_S
 
-    with ros_context(61):
-        node = RobotController('victim', parameter_overrides=[
-            Parameter('num_robots', value=N), Parameter('robot_id', value=ROBOT), Parameter('policy', value=str(artifacts[0])),
-            Parameter('pose_timeout_s', value=5.0), Parameter('claim_check_s', value=0.0)])
-        tester = rclpy.create_node('tester')
-        commands = []
-        tester.create_subscription(Twist, rc.cmd_vel_topic(ROBOT), commands.append, rc.COMMAND_QOS)
-        tester.pose_pub = tester.create_publisher(PoseArray, rc.MOCAP_TOPIC, rc.POSE_QOS)
-        executor = SingleThreadedExecutor()
-        executor.add_node(node)
-        executor.add_node(tester)
-        try:
-            spin_until(executor, lambda: tester.count_subscribers(rc.MOCAP_TOPIC) and tester.count_publishers(
-                rc.cmd_vel_topic(ROBOT)), 10, 'discovery')
-            poses, stamp = poses_with(0.0)[:, :3], now_s(node)
-            send(tester, poses, stamp)
-            spin_until(executor, lambda: commands, 5, 'the first answer')
-            first = as_array(commands[-1])
-            send(tester, poses, stamp)  # an immediate duplicate
-            executor.spin_once(timeout_sec=0.1)
-            assert len(commands) == 1
-            deadline = node.published_wall + REPEAT_ANSWER_AFTER_S + 0.05
-            spin_until(executor, lambda: time.monotonic() > deadline, 5, 'the repeat delay')
-            send(tester, poses, stamp)  # the sim asks again
-            spin_until(executor, lambda: len(commands) == 2, 5, 'the repeated answer')
-            np.testing.assert_array_equal(as_array(commands[-1]), first)
-            assert np.any(first != 0.0)
-        finally:
-            executor.shutdown()
-            node.destroy_node()
-            tester.destroy_node()
+
+def test_no_command_while_a_known_cmd_vel_subscriber_is_unmatched(graph):
+    """A first command published while DDS still matches can be lost (the lockstep sim would wait
+    for it forever): while the graph knows a cmd_vel subscriber that is not matched to the robot's
+    publisher yet, the robot does not act on poses, and it answers the same stamp once matched."""
+    node, tester, executor, commands, _ = graph
+    matched = node.cmd_pub.get_subscription_count()
+    node.matched = False
+    node.cmd_pub.get_subscription_count = lambda: matched - 1  # one known subscriber still matching
+    poses, stamp = poses_with(0.0), now_s(node)
+    count = len(commands)
+    assert not node.on_update(stamp, node.guard.update(poses, stamp))
+    del node.cmd_pub.get_subscription_count
+    assert node.connected() and node.on_update(stamp, node.guard.update(poses, stamp))
+    node.act()
+    spin_until(executor, lambda: len(commands) > count, 5, 'the answer')

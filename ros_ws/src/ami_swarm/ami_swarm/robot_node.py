@@ -46,9 +46,6 @@ from epuck_sim.task import TaskConfig, observe
 
 STAMP_EPSILON_S = 5e-4
 """Slack when comparing pose stamps to the control period [s]."""
-REPEAT_ANSWER_AFTER_S = 0.5
-"""A pose message with the stamp last acted on, arriving this long after the last command [s,
-steady], is the lockstep sim asking again: the command is sent again (see ``on_update``)."""
 CLAIM_CHECK_S = 0.1
 """Period of the check for another publisher on this robot's cmd_vel during start-up [s, steady]."""
 CLAIMED_CHECK_S = 2.0
@@ -96,7 +93,7 @@ class RobotController(Node):
         self.acted_stamp = -np.inf  # capture stamp [s] of the poses last acted on
         self.next_due_stamp = -np.inf  # the next multiple of the period [s] of the pose clock
         self.published_at = -np.inf  # node-clock time [s] of the last command
-        self.published_wall = -math.inf  # steady time [s] of the last command
+        self.matched = False  # every known cmd_vel subscriber is matched (see connected)
         self.estop = False
         self.cmd_pub = rc.publisher(self, Twist, self.cmd_topic, rc.COMMAND_QOS)
         meta_pub = rc.publisher(self, String, f'/robot_{self.robot_id}/policy_metadata', rc.LATCHED_QOS)
@@ -153,21 +150,27 @@ class RobotController(Node):
         if problem:
             self.warn(problem)
             return False
+        if not self.connected():
+            return False
         if stamp >= self.next_due_stamp - STAMP_EPSILON_S:
             self.acted_stamp = stamp
             self.next_due_stamp = (math.floor((stamp + STAMP_EPSILON_S) / self.period) + 1) * self.period
             return True
-        if abs(stamp - self.acted_stamp) <= STAMP_EPSILON_S and time.monotonic() - self.published_wall > REPEAT_ANSWER_AFTER_S:
-            self.repeat_answer()
         return False
 
-    def repeat_answer(self) -> None:
-        """Send the last command again: the lockstep sim republishes a tick it has no answer for, and
-        the first answer can be lost while DDS is still matching this publisher to the sim. Only
-        while the poses are usable (a frozen tracker in real time makes them stale instead)."""
-        _, problem = self.guard.current(self.now_s())
-        if problem is None and not self.estop and math.isfinite(self.published_wall):
-            self.publish(*self.own_command.tolist())
+    def connected(self) -> bool:
+        """Whether every subscriber the graph knows on this robot's cmd_vel is matched to its publisher
+        (true with none known: nobody to lose a command to).
+
+        Until then the robot does not act: a first command sent while DDS is still matching can be
+        lost, and the lockstep sim would then wait for it forever (it asks again with the same
+        stamp, which a robot that acted on it ignores). Checked until it first holds.
+        """
+        if self.matched:
+            return True
+        known, matched = self.count_subscribers(self.cmd_topic), self.cmd_pub.get_subscription_count()
+        self.matched = known > 0 and matched >= known
+        return matched >= known
 
     def usable_poses(self, current: tuple[np.ndarray | None, str | None] | None = None) -> np.ndarray | None:
         """The swarm's poses (N, 3) if this robot may move now; otherwise it stops, says why, and gets None.
@@ -208,7 +211,6 @@ class RobotController(Node):
         self.cmd_pub.publish(rc.twist_cdr(linear, angular))
         self.own_command = np.array([linear, angular])
         self.published_at = self.now_s()
-        self.published_wall = time.monotonic()
 
     def stop(self, reason: str) -> None:
         self.warn(f'robot {self.robot_id} stopped: {reason}')
