@@ -102,7 +102,7 @@ def test_recording_replays_the_episode(demo_run, label):
     _, _, out = demo_run
     entities, views = read_rrd(out / label / 'episode.rrd')
     robots = entities['/world/robots']
-    assert len(robots.times) == STEPS + 1
+    assert len(set(robots.times)) == STEPS + 1  # a tick may be published twice (before the start, resends)
     assert robots.times[0] == 0 and robots.times[-1] == pytest.approx(STEPS * 0.1e9, abs=1e6)
     assert all(len(row) == NUM_ROBOTS for row in robots.rows['Points2D:positions'])
     for name in ('/metrics/mean_pairwise_distance/victims', '/commands/linear/robot_0'):
