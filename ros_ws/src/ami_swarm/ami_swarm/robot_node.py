@@ -95,7 +95,7 @@ class RobotController(Node):
         self.published_at = -np.inf  # node-clock time [s] of the last command
         self.matched = False  # every known cmd_vel subscriber is matched (see connected)
         self.estop = False
-        self.cmd_pub = rc.publisher(self, Twist, self.cmd_topic, rc.COMMAND_QOS)
+        self.cmd_pub = rc.publisher(self, Twist, self.cmd_topic, rc.CMD_VEL_QOS)
         meta_pub = rc.publisher(self, String, f'/robot_{self.robot_id}/policy_metadata', rc.LATCHED_QOS)
         meta_pub.publish(String(data=json.dumps({'folder': str(folder), **self.policy.metadata}, default=str)))
         self.meta_pub = meta_pub

@@ -38,6 +38,10 @@ from epuck_sim.world import yaw_from_quaternions
 
 POSE_QOS = qos_profile_sensor_data
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+CMD_VEL_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+"""cmd_vel: reliable, and the last command kept for a subscriber that matches late (a lockstep
+answer published before the sim's reader matched the robot's writer would otherwise be lost,
+and the sim would wait for it forever). Volatile subscribers (the e-puck2 driver) are compatible."""
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 WORLD_FRAME = 'world'
 GROUND_TRUTH_TOPIC = '/sim/ground_truth'

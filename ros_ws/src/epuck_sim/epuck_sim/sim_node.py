@@ -95,7 +95,7 @@ class SimNode(Node):
         self.graph_ready = not self.wait_for_ready
         self.ready_sub = rc.subscription(self, Bool, rc.READY_TOPIC, self._on_ready, rc.LATCHED_QOS)
         self.cmd_subs = [
-            rc.subscription(self, Twist, rc.cmd_vel_topic(i), lambda msg, i=i: self._on_cmd(i, msg), rc.COMMAND_QOS)
+            rc.subscription(self, Twist, rc.cmd_vel_topic(i), lambda msg, i=i: self._on_cmd(i, msg), rc.CMD_VEL_QOS)
             for i in range(self.num_robots)
         ]
         steady = Clock(clock_type=ClockType.STEADY_TIME)
@@ -104,7 +104,8 @@ class SimNode(Node):
         else:
             self.timer = self.create_timer(dt, self._realtime_step, clock=steady)
         self.claim_timer = self.create_timer(2.0, self._check_claims, clock=steady)
-        self._publish_state()
+        if self.mode == 'realtime':
+            self._publish_state()  # lockstep publishes tick 0 when the episode starts, never before
         self.halted_pub.publish(Int32MultiArray())
         self.get_logger().info(f'{self.num_robots} robots, seed {self.seed}, {self.mode}, {backend}, '
                                f'{self.episode_steps} steps of {self.period} s')
