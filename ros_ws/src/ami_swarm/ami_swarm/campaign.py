@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from ami_swarm.launcher import installed_executable
 from ami_swarm.policy_runtime import PolicyError, load_policy, shipped_policy
 from epuck_sim.evaluation import episode_metrics, mean_ci, run_episodes
 from epuck_sim.task import TaskConfig
@@ -140,12 +141,6 @@ def launcher_overrides(spec: EpisodeSpec) -> list[str]:
     return args
 
 
-def launcher_executable() -> str:
-    from ament_index_python.packages import get_package_prefix
-
-    return str(Path(get_package_prefix('ami_swarm')) / 'lib' / 'ami_swarm' / 'launch_swarm')
-
-
 def run_episode(spec: EpisodeSpec, timeout_s: float | None = None) -> dict[str, Any]:
     """Run one episode through the graph; its metrics (as the study computes them) and run facts."""
     if spec.mode == 'lockstep' and spec.condition.latency_s > 0.0:
@@ -163,8 +158,8 @@ def run_episode(spec: EpisodeSpec, timeout_s: float | None = None) -> dict[str, 
         timeout_s = 120.0 + per_step * spec.steps
     started = time.monotonic()
     with open(log_path, 'w') as log:
-        proc = subprocess.Popen([launcher_executable(), *launcher_overrides(spec)], env=env, stdout=log,
-                                stderr=subprocess.STDOUT, start_new_session=True)
+        command = [str(installed_executable('ami_swarm', 'launch_swarm')), *launcher_overrides(spec)]
+        proc = subprocess.Popen(command, env=env, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
         try:
             code = proc.wait(timeout=timeout_s)
         except subprocess.TimeoutExpired:

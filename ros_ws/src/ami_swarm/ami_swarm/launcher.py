@@ -43,9 +43,13 @@ def _die_with_parent() -> None:
     ctypes.CDLL('libc.so.6', use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
+def installed_executable(package: str, name: str) -> Path:
+    """Where ``ros2 run <package> <name>`` finds the executable: ``<prefix>/lib/<package>/<name>``."""
+    return Path(get_package_prefix(package)) / 'lib' / package / name
+
+
 def command_line(spec: ProcessSpec, params_file: str) -> list[str]:
-    executable = Path(get_package_prefix(spec.package)) / 'lib' / spec.package / spec.executable
-    cmd = [str(executable), '--ros-args', '--params-file', params_file]
+    cmd = [str(installed_executable(spec.package, spec.executable)), '--ros-args', '--params-file', params_file]
     if spec.namespace:
         cmd += ['-r', f'__ns:={spec.namespace}']
     for remap in spec.remaps:
