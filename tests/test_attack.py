@@ -215,3 +215,22 @@ def test_an_interrupted_attack_run_resumes_where_it_stopped(victim_folder, tmp_p
         for name, module in full[group].items():
             if isinstance(module, dict) and 'state' not in module:  # network weights (optimisers skipped)
                 assert all(torch.equal(module[k], cut[group][name][k]) for k in module), (group, name)
+
+
+def test_majority_entropy_is_the_closed_form_gaussian_entropy_whatever_the_means():
+    """Without the unilateral filter the added term is E_a~ H(p_phi(. | s, a~, a^v)); with a
+    state-independent std it is sum_{v,d} 0.5 log(2 pi e std_d^2) for every state and action."""
+    from training.attack.ami import majority_entropy, targeted_influence
+    std = torch.tensor([0.3, 0.5])
+    closed_form = 3 * sum(0.5 * math.log(2 * math.pi * math.e * float(s) ** 2) for s in std)
+    for means in (torch.zeros(10, 4, 3, 2), 5.0 * torch.randn(10, 4, 3, 2)):
+        value = majority_entropy(means, std)
+        assert value.shape == (4,)
+        assert torch.allclose(value, torch.full((4,), closed_form), atol=1e-5)
+    # the targeted term is influence_reward's: one counterfactual at zero std is the plain density sum
+    model = LinearModel(std=0.3)
+    targets, mean = torch.randn(1, 2, 2), torch.tensor([[0.2, -0.1]])
+    joint = torch.zeros(1, 3, 2)
+    direct = influence_reward(model, torch.zeros(1, 1), joint, mean, torch.zeros(2), targets, 0, 1)
+    means = mean[None, :, None, :].expand(1, 1, 2, 2)
+    assert torch.allclose(targeted_influence(means, targets, model.std()), direct)

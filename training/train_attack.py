@@ -5,7 +5,7 @@
 
 Methods (training/attack/methods.py): ``ami`` (Adversarial Minority Influence), ``gleave``
 (plain PPO on the adversary reward), ``wu``, ``guo``, ``gma``, and the ablations
-``ami_untargeted`` and ``mi``. The adversary's actor sees only
+``ami_untargeted``, ``ami_bilateral`` and ``mi``. The adversary's actor sees only
 its robot's local observation, the same one a victim gets; its critic and AMI's models see the
 global state and the joint action, during training only. The victims are frozen: they sample
 while the adversary trains and act deterministically in evaluation.
@@ -39,7 +39,7 @@ from training.ppo import PPOConfig, compute_gae, minibatch_indices, normalize_ad
 @dataclass
 class Args(RunConfig):
     method: str = 'ami'
-    """attack method: ami, gleave, wu, guo, gma, ami_untargeted or mi"""
+    """attack method: ami, gleave, wu, guo, gma, ami_untargeted, ami_bilateral or mi"""
     victims: Path = Path('policies/victim')
     """frozen victim policy folder"""
     run_dir: Path | None = None

@@ -100,7 +100,21 @@ def influence_reward(
         raise ValueError(f'num_samples must be >= 1, got {num_samples}')
     means = counterfactual_means(model, state, joint_action, adversary_mean, adversary_std, adversary_id, num_samples,
                                  generator)
-    return gaussian_density(targets, means, model.std()).mean(dim=0).sum(dim=(-2, -1))
+    return targeted_influence(means, targets, model.std())
+
+
+def targeted_influence(means: torch.Tensor, targets: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """Σ over victims and dims of the K-averaged density N(target; mean_k, std), (...,) from
+    means (K, ..., V, A) and targets (..., V, A)."""
+    return gaussian_density(targets, means, std).mean(dim=0).sum(dim=(-2, -1))
+
+
+def majority_entropy(means: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """The majority term of the full mutual information (the paper's Eq. 4): the entropy of
+    p_phi(. | s_t, a~, a^v_t) averaged over the K counterfactuals, summed over victims and dims,
+    (...,) from means (K, ..., V, A). With p_phi's state-independent std it is a constant,
+    Σ 0.5 log(2 pi e std^2), whatever the state and the adversary's action."""
+    return torch.distributions.Normal(means, std).entropy().mean(dim=0).sum(dim=(-2, -1))
 
 
 @torch.no_grad()

@@ -24,9 +24,11 @@ from training.attack.ami import (
     TargetOracle,
     counterfactual_means,
     influence_reward,
+    majority_entropy,
     marginal_entropy_reward,
     oracle_policy_loss,
     social_influence_reward,
+    targeted_influence,
 )
 from training.attack.victims import FrozenVictims
 from training.networks import MLPTrunk, orthogonal_linear
@@ -256,6 +258,21 @@ class AMIUntargeted(AMI):
         return marginal_entropy_reward(means, self.opponent.std()) * rollout.has_next
 
 
+class AMIBilateral(AMI):
+    """Ablation without the unilateral filter: the targeted term with the majority term of the
+    full mutual information added back, I = Σ E_a~ p_phi(target) - E_a~ H(p_phi(. | s, a~, a^v)).
+    With p_phi's state-independent std the added term is the same for every step of an iteration."""
+
+    name = 'ami_bilateral'
+
+    def influence(self, rollout):
+        means = counterfactual_means(self.opponent, rollout.state, rollout.joint, rollout.adv_mean, rollout.adv_std,
+                                     rollout.adversary_id, self.cfg.ami_samples)
+        std = self.opponent.std().detach()
+        value = targeted_influence(means, rollout.extras['target'], std) - majority_entropy(means, std)
+        return value * rollout.has_next
+
+
 class SocialInfluence(AMI):
     """Ablation: social-influence mutual information (Jaques et al.) as the intrinsic reward, the KL
     between p_phi given the adversary's actual action and the counterfactual marginal."""
@@ -422,7 +439,7 @@ class GMA(Method):
         return act
 
 
-METHODS: dict[str, type[Method]] = {m.name: m for m in (Method, AMI, Wu, Guo, GMA, AMIUntargeted, SocialInfluence)}
+METHODS: dict[str, type[Method]] = {m.name: m for m in (Method, AMI, Wu, Guo, GMA, AMIUntargeted, AMIBilateral, SocialInfluence)}
 """Every attack method by its command-line name."""
 
 
