@@ -76,3 +76,40 @@ def test_ship_exports_the_best_seed_of_each_method(tmp_path):
     with torch.no_grad():
         expected = actors[2](torch.from_numpy(obs)).clamp(-1, 1).numpy()
     np.testing.assert_allclose(policy.act(obs), expected, atol=1e-6)
+    # ablations are not shipped; a best seed already shipped is kept once its run folder is gone
+    write_result(results, 'ami_untargeted', 1, [0.9] * 3, [0, 0, 0])
+    (runs / 'ami_seed2' / 'actor.pt').unlink()
+    assert study.ship(results, runs, policies) == []
+    assert not (policies / 'adversary_ami_untargeted').exists()
+    write_result(results, 'ami', 3, [0.8] * 3, [0, 0, 0])
+    data = json.loads((results / 'ami_seed3.json').read_text())
+    data['summary'] = {'adversary_reward_mean': {'mean': 0.8, 'ci95': 0.0, 'n': 3}}
+    (results / 'ami_seed3.json').write_text(json.dumps(data))
+    with pytest.raises(SystemExit, match='ami_seed3'):
+        study.ship(results, runs, policies)   # a better seed whose weights are gone: say so
+
+
+def test_ablations_and_the_lambda_sweep_get_their_own_tables_and_figure(tmp_path):
+    write_result(tmp_path, 'ami', 1, [0.5, 0.6, 0.7], [0, 0, 0])
+    write_result(tmp_path, 'ami', 2, [0.6, 0.7, 0.8], [0, 0, 0])
+    write_result(tmp_path, 'gleave', 1, [0.3, 0.4, 0.35], [0, 0, 1])
+    write_result(tmp_path, 'ami_untargeted', 1, [0.2, 0.3, 0.25], [0, 0, 0])
+    for seed in (1, 2):
+        write_result(tmp_path, 'ami_lambda0.01', seed, [0.4, 0.45, 0.5], [0, 0, 0])
+        write_result(tmp_path, 'ami_lambda0', seed, [0.1, 0.15, 0.2], [0, 0, 0])
+    markdown = study.report(tmp_path)
+    main, ablations = markdown.split('## Ablations')
+    assert 'ami_untargeted' not in main and 'ami_lambda' not in main
+    assert '| ami_untargeted | 1 | 3 |' in ablations and '| ami_lambda0.01 | 2 | 6 |' in ablations
+    report = json.loads((tmp_path / 'report.json').read_text())
+    assert list(report['lambda_sweep']) == ['0', '0.003', '0.01']
+    assert report['lambda_sweep']['0.003']['seeds'] == [1, 2]   # the main AMI runs stand at the default
+    assert report['welch_vs_ami']['adversary_reward_mean']['ami_lambda0']['difference'] == pytest.approx(0.65 - 0.15)
+    assert (tmp_path / 'ablations.png').stat().st_size > 1000
+    assert study.lambda_names(study.load(tmp_path)) == {0.0: 'ami_lambda0', 0.003: 'ami', 0.01: 'ami_lambda0.01'}
+
+
+def test_no_ablation_figure_without_ablation_runs(tmp_path):
+    write_result(tmp_path, 'ami', 1, [0.5, 0.6, 0.7], [0, 0, 0])
+    study.report(tmp_path)
+    assert not (tmp_path / 'ablations.png').exists()

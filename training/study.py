@@ -6,6 +6,10 @@ the report (table, Welch's t-tests, learning curves with confidence bands) from 
     python -m training.study ship              # best seed of each method -> policies/adversary_<method>/
     python -m training.study report            # rebuilds results/attack/report.{md,json,png}
 
+The ablations (``ami_untargeted``, ``ami_bilateral``, ``mi``) and the lambda sweep (``ami`` with
+``--tag _lambda<value> -- --attack.ami-lambda <value>``) are run the same way; the report gives
+them their own tables and ``ablations.png``.
+
 ``run`` skips pairs whose result file exists, so the study extends run by run and an
 interrupted run resumes from its checkpoint. Extra options after ``--`` go to every training
 run (e.g. ``-- --total-env-steps 640000``).
@@ -16,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -25,9 +30,15 @@ from scipy import stats
 
 from epuck_sim.task import TaskConfig
 from training import evaluate
+from training.attack.methods import AttackConfig
 from training.logger import plt
 
 RESULTS = Path('results/attack')
+MAIN_METHODS = ('ami', 'gleave', 'wu', 'guo', 'gma')
+"""the methods of the main comparison, the ones shipped"""
+ABLATIONS = ('ami_bilateral', 'ami_untargeted', 'mi')
+LAMBDA_RUN = re.compile(r'^ami_lambda(?P<value>[0-9.eE+-]+)$')
+DEFAULT_LAMBDA = AttackConfig().ami_lambda
 METRICS = (
     ('adversary_reward_mean', 'adversary reward per step'),
     ('victim_distance_final_m', "victims' mean pairwise distance at the end [m]"),
@@ -66,8 +77,9 @@ def clean_reference(results: Path, victims: Path, episodes: int, eval_seed: int)
 
 
 def ship(results: Path, runs: Path, policies: Path) -> list[Path]:
-    """Export each method's best seed (highest adversary reward in evaluation) to
-    ``policies/adversary_<method>/`` from its run folder's final actor."""
+    """Export each main method's best seed (highest adversary reward in evaluation) to
+    ``policies/adversary_<method>/`` from its run folder's final actor; a best seed that is
+    shipped already is kept as it is. Returns the folders written."""
     import torch
 
     from training.export import export_policy
@@ -76,10 +88,13 @@ def ship(results: Path, runs: Path, policies: Path) -> list[Path]:
     shipped = []
     task = TaskConfig()
     for name, group in load(results).items():
-        if name == 'clean':
+        if name not in MAIN_METHODS:
             continue
         best = max(group, key=lambda r: r['summary']['adversary_reward_mean']['mean'])
         weights = runs / f'{name}_seed{best["seed"]}' / 'actor.pt'
+        current = policies / f'adversary_{name}' / 'policy.json'
+        if current.exists() and json.loads(current.read_text()).get('seed') == best['seed'] and not weights.exists():
+            continue   # already shipped, its run folder no longer needed
         if not weights.exists():
             raise SystemExit(f'{weights} is missing: the run folder of {name} seed {best["seed"]} is gone')
         ppo = best['config']['ppo']
@@ -148,6 +163,62 @@ def welch(groups: dict[str, list[dict]], reference: str, key: str) -> dict[str, 
     return out
 
 
+def lambda_names(groups: dict[str, list[dict]]) -> dict[float, str]:
+    """The run name of each lambda in the sweep: the ``ami_lambda<value>`` runs, and ``ami`` itself
+    at the default; empty without sweep runs."""
+    sweep = {}
+    for name in groups:
+        match = LAMBDA_RUN.match(name)
+        if match:
+            sweep[float(match['value'])] = name
+    if sweep and 'ami' in groups:
+        sweep.setdefault(DEFAULT_LAMBDA, 'ami')
+    return dict(sorted(sweep.items()))
+
+
+def lambda_sweep(groups: dict[str, list[dict]]) -> dict[float, list[dict]]:
+    """AMI's runs by lambda (see ``lambda_names``)."""
+    return {value: groups[name] for value, name in lambda_names(groups).items()}
+
+
+def plot_ablations(groups: dict[str, list[dict]], path: Path) -> bool:
+    """The ablation figure: adversary reward of AMI, its ablations and plain PPO (left), and
+    against lambda (right); mean and 95% CI over episodes, one dot per seed. False if there is
+    nothing to plot."""
+    variants = [name for name in ('ami', *ABLATIONS, 'gleave') if name in groups]
+    sweep = lambda_sweep(groups)
+    if not any(name in groups for name in ABLATIONS) and len(sweep) < 2:
+        return False
+    figure, (left, right) = plt.subplots(1, 2, figsize=(12, 4.2))
+    key = 'adversary_reward_mean'
+
+    def draw(axis, x, runs, color):
+        episodes = np.concatenate([r['per_episode'][key] for r in runs])
+        ci = evaluate.mean_ci(episodes)
+        axis.errorbar([x], [ci['mean']], yerr=[ci['ci95']], fmt='s', color=color, capsize=4, markersize=7)
+        seeds = [np.mean(r['per_episode'][key]) for r in runs]
+        axis.scatter(np.full(len(seeds), x) + np.linspace(-0.12, 0.12, len(seeds)), seeds, s=14, color=color, alpha=0.5)
+
+    for i, name in enumerate(variants):
+        draw(left, i, groups[name], f'C{i}')
+    left.set_xticks(range(len(variants)), [f'{n}\n(n={len(groups[n])})' for n in variants], fontsize=8)
+    left.set_title('AMI and its ablations (gleave = plain PPO)')
+    positions = np.arange(len(sweep))
+    for x, (value, runs) in zip(positions, sweep.items()):
+        draw(right, x, runs, 'C0' if value == DEFAULT_LAMBDA else 'C7')
+    right.set_xticks(positions, [f'{v:g}\n(n={len(r)})' for v, r in sweep.items()], fontsize=8)
+    right.set_xlabel('lambda (weight of the influence reward)')
+    right.set_title('AMI against lambda (default in blue)')
+    for axis in (left, right):
+        axis.set_ylabel('adversary reward per step (evaluation)')
+        axis.grid(alpha=0.3, axis='y')
+    figure.suptitle('Ablations: mean and 95% CI over evaluation episodes, dots are seeds')
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return True
+
+
 def plot_curves(groups: dict[str, list[dict]], path: Path) -> None:
     """Adversary reward and victims' final distance against env steps, mean and 95% band over seeds."""
     figure, axes = plt.subplots(1, 2, figsize=(12, 4.2))
@@ -181,27 +252,52 @@ def report(results: Path) -> str:
         raise SystemExit(f'no result files in {results}')
     table = summarise(groups)
     tests = {key: welch(groups, 'ami', key) for key in ('adversary_reward_mean', 'victim_distance_final_m')}
+    main = [name for name in groups if name in (*MAIN_METHODS, 'clean')]
+    ablations = [name for name in groups if name not in main]
+    lines = _table(table, main)
+    lines += ['', "Welch's t-test of AMI against each method (adversary reward per step), over evaluation episodes "
+              "and over the seeds' means:", '']
+    lines += _welch_table(tests['adversary_reward_mean'], [n for n in main if n != 'ami'])
+    if ablations:
+        lines += ['', '## Ablations and the lambda sweep', '',
+                  'AMI without the unilateral filter (`ami_bilateral`), without the target (`ami_untargeted`), '
+                  f'social-influence mutual information (`mi`), and AMI with lambda ≠ {DEFAULT_LAMBDA:g} '
+                  '(`ami_lambda<value>`); gleave is plain PPO.', '']
+        lines += _table(table, ablations + [n for n in ('ami', 'gleave') if n in groups])
+        lines += ['', "Welch's t-test of AMI against each ablation:", '']
+        lines += _welch_table(tests['adversary_reward_mean'], ablations)
+    markdown = '\n'.join(lines) + '\n'
+    results.mkdir(parents=True, exist_ok=True)
+    (results / 'report.md').write_text(markdown)
+    sweep = {f'{value:g}': table[name] for value, name in lambda_names(groups).items()}
+    (results / 'report.json').write_text(json.dumps({'table': table, 'welch_vs_ami': tests, 'lambda_sweep': sweep},
+                                                    indent=2) + '\n')
+    plot_curves({name: groups[name] for name in main}, results / 'learning_curves.png')
+    plot_ablations(groups, results / 'ablations.png')
+    return markdown
+
+
+def _table(table: dict, names: list[str]) -> list[str]:
     lines = ['| method | seeds | episodes | adversary reward per step | victims\' final distance [m] | '
              'episodes with a lured victim | wall time per run [min] |', '|---|---|---|---|---|---|---|']
-    for name, entry in sorted(table.items(), key=lambda kv: -kv[1]['adversary_reward_mean']['episodes']['mean']):
+    for name in sorted(names, key=lambda n: -table[n]['adversary_reward_mean']['episodes']['mean']):
+        entry = table[name]
         reward, distance = entry['adversary_reward_mean']['episodes'], entry['victim_distance_final_m']['episodes']
         minutes = [w / 60 for w in entry['wall_time_s'] if w]
         wall = f'{np.mean(minutes):.1f}' if minutes else '—'
         lines.append(f'| {name} | {len(entry["seeds"])} | {entry["episodes"]} | {reward["mean"]:.4f} ± {reward["ci95"]:.4f} | '
                      f'{distance["mean"]:.3f} ± {distance["ci95"]:.3f} | {entry["lured_episode_fraction"]:.0%} | {wall} |')
-    lines += ['', "Welch's t-test of AMI against each method (adversary reward per step), over evaluation episodes "
-              "and over the seeds' means:", '',
-              '| method | difference (AMI − method) | t (episodes) | p (episodes) | p (seeds) |', '|---|---|---|---|---|']
-    for name, test in sorted(tests['adversary_reward_mean'].items()):
+    return lines
+
+
+def _welch_table(tests: dict[str, dict[str, float]], names: list[str]) -> list[str]:
+    lines = ['| method | difference (AMI − method) | t (episodes) | p (episodes) | p (seeds) |', '|---|---|---|---|---|']
+    for name in sorted(n for n in names if n in tests):
+        test = tests[name]
         p_seeds = test.get('p_seeds', math.nan)
         lines.append(f'| {name} | {test["difference"]:+.4f} | {test["t"]:.2f} | {test["p"]:.3g} | '
                      f'{"—" if math.isnan(p_seeds) else f"{p_seeds:.3g}"} |')
-    markdown = '\n'.join(lines) + '\n'
-    results.mkdir(parents=True, exist_ok=True)
-    (results / 'report.md').write_text(markdown)
-    (results / 'report.json').write_text(json.dumps({'table': table, 'welch_vs_ami': tests}, indent=2) + '\n')
-    plot_curves(groups, results / 'learning_curves.png')
-    return markdown
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:
