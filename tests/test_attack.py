@@ -135,6 +135,7 @@ def test_every_method_through_the_entry_point(method, victim_folder, tmp_path):
     assert result['method'] == method
     assert len(result['per_episode']['adversary_reward_mean']) == 2
     assert 0.0 < result['summary']['adversary_reward_mean']['mean'] < 1.0
+    assert ('train/opponent_nll' in result['curve'][0]) == (method in ('ami', 'ami_bilateral', 'ami_untargeted', 'mi'))
     after = FrozenVictims(victim_folder, 10, 0.1).parameters_snapshot()
     assert all(torch.equal(before[k], after[k]) for k in before)
     meta = json.loads((tmp_path / 'adv' / 'policy.json').read_text())

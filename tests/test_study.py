@@ -106,6 +106,13 @@ def test_ablations_and_the_lambda_sweep_get_their_own_tables_and_figure(tmp_path
     assert report['lambda_sweep']['0.003']['seeds'] == [1, 2]   # the main AMI runs stand at the default
     assert report['welch_vs_ami']['adversary_reward_mean']['ami_lambda0']['difference'] == pytest.approx(0.65 - 0.15)
     assert (tmp_path / 'ablations.png').stat().st_size > 1000
+    assert not (tmp_path / 'ami_diagnostics.png').exists()   # no run kept AMI's training signals
+    result = json.loads((tmp_path / 'ami_seed1.json').read_text())
+    for row in result['curve']:
+        row.update({'rollout/intrinsic_reward': 0.03, 'train/opponent_nll': 0.6})
+    (tmp_path / 'ami_seed1.json').write_text(json.dumps(result))
+    study.report(tmp_path)
+    assert (tmp_path / 'ami_diagnostics.png').stat().st_size > 1000
     assert study.lambda_names(study.load(tmp_path)) == {0.0: 'ami_lambda0', 0.003: 'ami', 0.01: 'ami_lambda0.01'}
 
 

@@ -219,6 +219,34 @@ def plot_ablations(groups: dict[str, list[dict]], path: Path) -> bool:
     return True
 
 
+def plot_diagnostics(groups: dict[str, list[dict]], path: Path) -> bool:
+    """AMI's own signals over training, for the runs whose result files keep them: the intrinsic
+    reward lambda * I per step and the opponent model's NLL (mean over seeds). False if none do."""
+    keys = (('rollout/intrinsic_reward', 'intrinsic reward lambda * I per step'),
+            ('train/opponent_nll', "opponent model's NLL per victim and action dim"))
+    kept = {name: [r for r in runs if r['curve'] and keys[1][0] in r['curve'][0]] for name, runs in groups.items()}
+    kept = {name: runs for name, runs in kept.items() if runs}
+    if not kept:
+        return False
+    figure, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    for name, runs in sorted(kept.items()):
+        length = min(len(r['curve']) for r in runs)
+        steps = [row['global_step'] for row in runs[0]['curve'][:length]]
+        for axis, (key, label) in zip(axes, keys):
+            values = np.array([[row[key] for row in r['curve'][:length]] for r in runs])
+            axis.plot(steps, values.mean(axis=0), label=f'{name} (n={len(runs)})')
+            axis.set_ylabel(label)
+    for axis in axes:
+        axis.set_xlabel('env steps')
+        axis.grid(alpha=0.3)
+        axis.legend(fontsize=8)
+    figure.suptitle('AMI family: influence reward and opponent-model fit during training (mean over seeds)')
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+    return True
+
+
 def plot_curves(groups: dict[str, list[dict]], path: Path) -> None:
     """Adversary reward and victims' final distance against env steps, mean and 95% band over seeds."""
     figure, axes = plt.subplots(1, 2, figsize=(12, 4.2))
@@ -274,6 +302,7 @@ def report(results: Path) -> str:
                                                     indent=2) + '\n')
     plot_curves({name: groups[name] for name in main}, results / 'learning_curves.png')
     plot_ablations(groups, results / 'ablations.png')
+    plot_diagnostics(groups, results / 'ami_diagnostics.png')
     return markdown
 
 

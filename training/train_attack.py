@@ -33,6 +33,10 @@ from training.attack.victims import FrozenVictims
 from training.config import RunConfig
 from training.export import export_policy
 from training.logger import MetricsLog, plot_curves
+
+CURVE_KEYS = ('global_step', 'rollout/adversary_reward', 'rollout/final_victim_distance_m', 'rollout/intrinsic_reward',
+              'train/opponent_nll')
+"""the training-log columns a result file keeps (the last two only for the methods that log them)"""
 from training.ppo import PPOConfig, compute_gae, minibatch_indices, normalize_advantages
 
 
@@ -217,8 +221,7 @@ def main(args: Args) -> dict:
         'method': args.method, 'seed': args.seed, 'victims': str(args.victims), 'victims_sha256': victims.sha256,
         'config': training_config, 'eval_episodes': args.eval_episodes, 'eval_seed': args.eval_seed,
         'summary': summary, 'per_episode': {k: np.asarray(v).tolist() for k, v in metrics.items()},
-        'curve': [{k: row[k] for k in ('global_step', 'rollout/adversary_reward', 'rollout/final_victim_distance_m')}
-                  for row in log.rows],
+        'curve': [{k: row[k] for k in CURVE_KEYS if k in row} for row in log.rows],
     }
     if args.export_to is not None:
         export_policy(agent.actor, args.export_to, role='adversary', method=args.method, task=task,
