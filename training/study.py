@@ -236,14 +236,8 @@ def plot_diagnostics(groups: dict[str, list[dict]], path: Path) -> bool:
             values = np.array([[row[key] for row in r['curve'][:length]] for r in runs])
             axis.plot(steps, values.mean(axis=0), label=f'{name} (n={len(runs)})')
             axis.set_ylabel(label)
-    for axis in axes:
-        axis.set_xlabel('env steps')
-        axis.grid(alpha=0.3)
-        axis.legend(fontsize=8)
-    figure.suptitle('AMI family: influence reward and opponent-model fit during training (mean over seeds)')
-    figure.tight_layout()
-    figure.savefig(path, dpi=120)
-    plt.close(figure)
+    _save_curves(figure, axes, 'AMI family: influence reward and opponent-model fit during training (mean over seeds)',
+                 path)
     return True
 
 
@@ -264,11 +258,16 @@ def plot_curves(groups: dict[str, list[dict]], path: Path) -> None:
                 axis.fill_between(steps, mean - half, mean + half, alpha=0.2)
     axes[0].set_ylabel('adversary reward per step (training rollouts)')
     axes[1].set_ylabel("victims' mean pairwise distance at episode end [m]")
+    _save_curves(figure, axes, 'Attacks on the MAPPO e-puck2 swarm: mean and 95% CI over seeds', path)
+
+
+def _save_curves(figure, axes, title: str, path: Path) -> None:
+    """Label, grid and legend every axis of a curves-against-env-steps figure, save and close it."""
     for axis in axes:
         axis.set_xlabel('env steps')
         axis.grid(alpha=0.3)
         axis.legend(fontsize=8)
-    figure.suptitle('Attacks on the MAPPO e-puck2 swarm: mean and 95% CI over seeds')
+    figure.suptitle(title)
     figure.tight_layout()
     figure.savefig(path, dpi=120)
     plt.close(figure)
