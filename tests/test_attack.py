@@ -136,6 +136,7 @@ def test_every_method_through_the_entry_point(method, victim_folder, tmp_path):
     assert len(result['per_episode']['adversary_reward_mean']) == 2
     assert 0.0 < result['summary']['adversary_reward_mean']['mean'] < 1.0
     assert ('train/opponent_nll' in result['curve'][0]) == (method in ('ami', 'ami_bilateral', 'ami_untargeted', 'mi'))
+    assert ('rollout/influence_action_sd' in result['curve'][0]) == (method == 'ami')
     after = FrozenVictims(victim_folder, 10, 0.1).parameters_snapshot()
     assert all(torch.equal(before[k], after[k]) for k in before)
     meta = json.loads((tmp_path / 'adv' / 'policy.json').read_text())
@@ -235,3 +236,24 @@ def test_majority_entropy_is_the_closed_form_gaussian_entropy_whatever_the_means
     direct = influence_reward(model, torch.zeros(1, 1), joint, mean, torch.zeros(2), targets, 0, 1)
     means = mean[None, :, None, :].expand(1, 1, 2, 2)
     assert torch.allclose(targeted_influence(means, targets, model.std()), direct)
+
+
+def test_the_per_draw_influence_spreads_only_when_the_adversary_moves_the_victims():
+    """Its spread over the K counterfactual adversary actions is zero for a p_phi that ignores the
+    adversary and positive for one whose means follow the adversary's action; its mean is I."""
+    from training.attack.ami import counterfactual_means, targeted_influence_per_draw
+    follows = LinearModel(std=0.3)
+    ignores = LinearModel(std=0.3)
+    ignores.forward = lambda state, joint: joint[..., 1:2, :].expand(*joint.shape[:-2], 2, 2)
+    joint, targets = torch.randn(6, 3, 2), torch.zeros(6, 2, 2)
+    args = (torch.zeros(6, 1), joint, torch.zeros(6, 2), torch.ones(2), 0, 10)
+    spread = {}
+    for name, model in (('follows', follows), ('ignores', ignores)):
+        means = counterfactual_means(model, *args, generator=torch.Generator().manual_seed(0))
+        per_draw = targeted_influence_per_draw(means, targets, model.std())
+        assert per_draw.shape == (10, 6)
+        torch.manual_seed(1)
+        expected = influence_reward(model, *args[:3], args[3], targets, 0, 10, generator=torch.Generator().manual_seed(0))
+        assert torch.allclose(per_draw.mean(dim=0), expected)
+        spread[name] = float(per_draw.std(dim=0).mean())
+    assert spread['ignores'] == 0.0 and spread['follows'] > 0.1

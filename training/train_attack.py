@@ -35,8 +35,8 @@ from training.export import export_policy
 from training.logger import MetricsLog, plot_curves
 
 CURVE_KEYS = ('global_step', 'rollout/adversary_reward', 'rollout/final_victim_distance_m', 'rollout/intrinsic_reward',
-              'train/opponent_nll')
-"""the training-log columns a result file keeps (the last two only for the methods that log them)"""
+              'train/opponent_nll', 'rollout/influence_mean', 'rollout/influence_action_sd', 'rollout/influence_state_sd')
+"""the training-log columns a result file keeps (the AMI ones only for the methods that log them)"""
 from training.ppo import PPOConfig, compute_gae, minibatch_indices, normalize_advantages
 
 
@@ -187,6 +187,7 @@ def main(args: Args) -> dict:
             'rollout/victim_return': float(rollout.reward_victim.sum(0).mean()),
             'rollout/final_victim_distance_m': float(mean_pairwise_distance(final_poses, victim_ids).mean()),
             'rollout/intrinsic_reward': 0.0 if bonus is None else float(bonus.mean()),
+            **{f'rollout/{k}': v for k, v in method.rollout_stats().items()},
             **{f'train/{k}': v for k, v in stats.items()},
             'train/std_linear': float(agent.actor.std()[0].detach()),
             'train/std_angular': float(agent.actor.std()[1].detach()),

@@ -106,7 +106,13 @@ def influence_reward(
 def targeted_influence(means: torch.Tensor, targets: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
     """Σ over victims and dims of the K-averaged density N(target; mean_k, std), (...,) from
     means (K, ..., V, A) and targets (..., V, A)."""
-    return gaussian_density(targets, means, std).mean(dim=0).sum(dim=(-2, -1))
+    return targeted_influence_per_draw(means, targets, std).mean(dim=0)
+
+
+def targeted_influence_per_draw(means: torch.Tensor, targets: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    """The influence each counterfactual adversary action alone would give, (K, ...): how much I
+    depends on the adversary's own action shows in its spread over K."""
+    return gaussian_density(targets, means, std).sum(dim=(-2, -1))
 
 
 def majority_entropy(means: torch.Tensor, std: torch.Tensor) -> torch.Tensor:

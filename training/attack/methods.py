@@ -23,12 +23,12 @@ from training.attack.ami import (
     TargetCritic,
     TargetOracle,
     counterfactual_means,
-    influence_reward,
     majority_entropy,
     marginal_entropy_reward,
     oracle_policy_loss,
     social_influence_reward,
     targeted_influence,
+    targeted_influence_per_draw,
 )
 from training.attack.victims import FrozenVictims
 from training.networks import MLPTrunk, orthogonal_linear
@@ -142,6 +142,10 @@ class Method:
     def prepare(self, rollout: Rollout) -> None:
         pass
 
+    def rollout_stats(self) -> dict[str, float]:
+        """Diagnostics of the last ``intrinsic_reward`` call, logged as ``rollout/<key>``."""
+        return {}
+
     def update_minibatch(self, rollout: Rollout, idx: torch.Tensor) -> dict[str, float]:
         return {}
 
@@ -189,7 +193,7 @@ class AMI(Method):
                         'oracle_norm': self.oracle_norm}
         self.optimizers = {'opponent': _adam(self.opponent, cfg.opponent_lr), 'oracle': _adam(self.oracle, cfg.oracle_lr),
                            'oracle_critic': _adam(self.oracle_critic, cfg.oracle_critic_lr)}
-        self.last_influence = 0.0
+        self.last_stats: dict[str, float] = {}
 
     @torch.no_grad()
     def on_step(self, state, joint):
@@ -198,15 +202,24 @@ class AMI(Method):
         return {'target': target, 'target_logp': dist.log_prob(target)}
 
     def influence(self, rollout: Rollout) -> torch.Tensor:
-        """I_t (T, E), zero where t ends an episode (the target is for a step that never comes)."""
-        value = influence_reward(self.opponent, rollout.state, rollout.joint, rollout.adv_mean, rollout.adv_std,
-                                 rollout.extras['target'], rollout.adversary_id, self.cfg.ami_samples)
-        return value * rollout.has_next
+        """I_t (T, E), zero where t ends an episode (the target is for a step that never comes).
+        Also keeps how much I varies with the adversary's own action (the spread over the K
+        counterfactuals) and over the rollout's steps, as ``rollout_stats``."""
+        means = counterfactual_means(self.opponent, rollout.state, rollout.joint, rollout.adv_mean, rollout.adv_std,
+                                     rollout.adversary_id, self.cfg.ami_samples)
+        per_draw = targeted_influence_per_draw(means, rollout.extras['target'], self.opponent.std().detach())
+        value = per_draw.mean(dim=0) * rollout.has_next
+        steps = rollout.has_next > 0
+        self.last_stats = {'influence_mean': float(value[steps].mean()),
+                           'influence_action_sd': float(per_draw.std(dim=0)[steps].mean()),
+                           'influence_state_sd': float(value[steps].std())}
+        return value
 
     def intrinsic_reward(self, rollout):
-        influence = self.influence(rollout)
-        self.last_influence = float(influence.mean())
-        return self.cfg.ami_lambda * influence
+        return self.cfg.ami_lambda * self.influence(rollout)
+
+    def rollout_stats(self):
+        return self.last_stats
 
     @torch.no_grad()
     def prepare(self, rollout):
