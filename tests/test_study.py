@@ -109,7 +109,8 @@ def test_ablations_and_the_lambda_sweep_get_their_own_tables_and_figure(tmp_path
     assert not (tmp_path / 'ami_diagnostics.png').exists()   # no run kept AMI's training signals
     result = json.loads((tmp_path / 'ami_seed1.json').read_text())
     for row in result['curve']:
-        row.update({'rollout/intrinsic_reward': 0.03, 'train/opponent_nll': 0.6})
+        row.update({'rollout/intrinsic_reward': 0.03, 'train/opponent_nll': 0.6, 'rollout/influence_action_sd': 0.1,
+                    'rollout/influence_state_sd': 2.0})
     (tmp_path / 'ami_seed1.json').write_text(json.dumps(result))
     study.report(tmp_path)
     assert (tmp_path / 'ami_diagnostics.png').stat().st_size > 1000

@@ -220,24 +220,32 @@ def plot_ablations(groups: dict[str, list[dict]], path: Path) -> bool:
 
 
 def plot_diagnostics(groups: dict[str, list[dict]], path: Path) -> bool:
-    """AMI's own signals over training, for the runs whose result files keep them: the intrinsic
-    reward lambda * I per step and the opponent model's NLL (mean over seeds). False if none do."""
-    keys = (('rollout/intrinsic_reward', 'intrinsic reward lambda * I per step'),
-            ('train/opponent_nll', "opponent model's NLL per victim and action dim"))
-    kept = {name: [r for r in runs if r['curve'] and keys[1][0] in r['curve'][0]] for name, runs in groups.items()}
+    """AMI's own signals over training, for the runs whose result files keep them (mean over
+    seeds): the intrinsic reward lambda * I per step, the opponent model's NLL, and how much I
+    varies with the adversary's own action (spread over the K counterfactuals, solid) against how
+    much it varies over states (dashed). False if no run keeps them."""
+    nll = 'train/opponent_nll'
+    kept = {name: [r for r in runs if r['curve'] and nll in r['curve'][0]] for name, runs in groups.items()}
     kept = {name: runs for name, runs in kept.items() if runs}
     if not kept:
         return False
-    figure, axes = plt.subplots(1, 2, figsize=(12, 4.2))
-    for name, runs in sorted(kept.items()):
+    panels = (('rollout/intrinsic_reward', '-'), (nll, '-'), ('rollout/influence_action_sd', '-'),
+              ('rollout/influence_state_sd', '--'))
+    figure, axes = plt.subplots(1, 3, figsize=(16, 4.2))
+    for i, (name, runs) in enumerate(sorted(kept.items())):
         length = min(len(r['curve']) for r in runs)
         steps = [row['global_step'] for row in runs[0]['curve'][:length]]
-        for axis, (key, label) in zip(axes, keys):
+        for axis, (key, style) in zip((axes[0], axes[1], axes[2], axes[2]), panels):
+            if key not in runs[0]['curve'][0]:
+                continue
             values = np.array([[row[key] for row in r['curve'][:length]] for r in runs])
-            axis.plot(steps, values.mean(axis=0), label=f'{name} (n={len(runs)})')
-            axis.set_ylabel(label)
-    _save_curves(figure, axes, 'AMI family: influence reward and opponent-model fit during training (mean over seeds)',
-                 path)
+            label = f'{name} (n={len(runs)})' if style == '-' else None
+            axis.plot(steps, values.mean(axis=0), style, color=f'C{i}', label=label)
+    axes[0].set_ylabel('intrinsic reward lambda * I per step')
+    axes[1].set_ylabel("opponent model's NLL per victim and action dim")
+    axes[2].set_ylabel('sd of I: over own action (solid), over states (dashed)')
+    _save_curves(figure, axes, 'AMI family during training: influence reward, opponent-model fit, what moves I '
+                 '(mean over seeds)', path)
     return True
 
 
