@@ -94,6 +94,7 @@ def test_ablations_and_the_lambda_sweep_get_their_own_tables_and_figure(tmp_path
     write_result(tmp_path, 'ami', 2, [0.6, 0.7, 0.8], [0, 0, 0])
     write_result(tmp_path, 'gleave', 1, [0.3, 0.4, 0.35], [0, 0, 1])
     write_result(tmp_path, 'ami_untargeted', 1, [0.2, 0.3, 0.25], [0, 0, 0])
+    write_result(tmp_path, 'mi_lambda10', 1, [0.2, 0.3, 0.25], [0, 0, 0])
     for seed in (1, 2):
         write_result(tmp_path, 'ami_lambda0.01', seed, [0.4, 0.45, 0.5], [0, 0, 0])
         write_result(tmp_path, 'ami_lambda0', seed, [0.1, 0.15, 0.2], [0, 0, 0])
@@ -101,6 +102,7 @@ def test_ablations_and_the_lambda_sweep_get_their_own_tables_and_figure(tmp_path
     main, ablations = markdown.split('## Ablations')
     assert 'ami_untargeted' not in main and 'ami_lambda' not in main
     assert '| ami_untargeted | 1 | 3 |' in ablations and '| ami_lambda0.01 | 2 | 6 |' in ablations
+    assert '| mi_lambda10 | 1 | 3 |' in ablations
     report = json.loads((tmp_path / 'report.json').read_text())
     assert list(report['lambda_sweep']) == ['0', '0.003', '0.01']
     assert report['lambda_sweep']['0.003']['seeds'] == [1, 2]   # the main AMI runs stand at the default

@@ -185,7 +185,8 @@ def plot_ablations(groups: dict[str, list[dict]], path: Path) -> bool:
     """The ablation figure: adversary reward of AMI, its ablations and plain PPO (left), and
     against lambda (right); mean and 95% CI over episodes, one dot per seed. False if there is
     nothing to plot."""
-    variants = [name for name in ('ami', *ABLATIONS, 'gleave') if name in groups]
+    tagged = sorted(name for name in groups if name.startswith(tuple(f'{a}_' for a in ABLATIONS)))
+    variants = [name for name in ('ami', *ABLATIONS, *tagged, 'gleave') if name in groups]
     sweep = lambda_sweep(groups)
     if not any(name in groups for name in ABLATIONS) and len(sweep) < 2:
         return False
