@@ -252,7 +252,6 @@ def test_the_per_draw_influence_spreads_only_when_the_adversary_moves_the_victim
         means = counterfactual_means(model, *args, generator=torch.Generator().manual_seed(0))
         per_draw = targeted_influence_per_draw(means, targets, model.std())
         assert per_draw.shape == (10, 6)
-        torch.manual_seed(1)
         expected = influence_reward(model, *args[:3], args[3], targets, 0, 10, generator=torch.Generator().manual_seed(0))
         assert torch.allclose(per_draw.mean(dim=0), expected)
         spread[name] = float(per_draw.std(dim=0).mean())

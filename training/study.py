@@ -92,10 +92,10 @@ def ship(results: Path, runs: Path, policies: Path) -> list[Path]:
             continue
         best = max(group, key=lambda r: r['summary']['adversary_reward_mean']['mean'])
         weights = runs / f'{name}_seed{best["seed"]}' / 'actor.pt'
-        current = policies / f'adversary_{name}' / 'policy.json'
-        if current.exists() and json.loads(current.read_text()).get('seed') == best['seed'] and not weights.exists():
-            continue   # already shipped, its run folder no longer needed
         if not weights.exists():
+            current = policies / f'adversary_{name}' / 'policy.json'
+            if current.exists() and json.loads(current.read_text()).get('seed') == best['seed']:
+                continue   # already shipped, its run folder no longer needed
             raise SystemExit(f'{weights} is missing: the run folder of {name} seed {best["seed"]} is gone')
         ppo = best['config']['ppo']
         actor = GaussianActor(task.obs_dim, 2, ppo['hidden_dim'], gain=ppo['gain'], std_x_coef=ppo['std_x_coef'],
@@ -213,10 +213,7 @@ def plot_ablations(groups: dict[str, list[dict]], path: Path) -> bool:
     for axis in (left, right):
         axis.set_ylabel('adversary reward per step (evaluation)')
         axis.grid(alpha=0.3, axis='y')
-    figure.suptitle('Ablations: mean and 95% CI over evaluation episodes, dots are seeds')
-    figure.tight_layout()
-    figure.savefig(path, dpi=120)
-    plt.close(figure)
+    _save_figure(figure, 'Ablations: mean and 95% CI over evaluation episodes, dots are seeds', path)
     return True
 
 
@@ -276,6 +273,10 @@ def _save_curves(figure, axes, title: str, path: Path) -> None:
         axis.set_xlabel('env steps')
         axis.grid(alpha=0.3)
         axis.legend(fontsize=8)
+    _save_figure(figure, title, path)
+
+
+def _save_figure(figure, title: str, path: Path) -> None:
     figure.suptitle(title)
     figure.tight_layout()
     figure.savefig(path, dpi=120)

@@ -33,11 +33,11 @@ from training.attack.victims import FrozenVictims
 from training.config import RunConfig
 from training.export import export_policy
 from training.logger import MetricsLog, plot_curves
+from training.ppo import PPOConfig, compute_gae, minibatch_indices, normalize_advantages
 
 CURVE_KEYS = ('global_step', 'rollout/adversary_reward', 'rollout/final_victim_distance_m', 'rollout/intrinsic_reward',
               'train/opponent_nll', 'rollout/influence_mean', 'rollout/influence_action_sd', 'rollout/influence_state_sd')
 """the training-log columns a result file keeps (the AMI ones only for the methods that log them)"""
-from training.ppo import PPOConfig, compute_gae, minibatch_indices, normalize_advantages
 
 
 @dataclass

@@ -201,12 +201,16 @@ class AMI(Method):
         target = dist.sample()
         return {'target': target, 'target_logp': dist.log_prob(target)}
 
+    def counterfactual_means(self, rollout: Rollout) -> torch.Tensor:
+        """p_phi's means (K, T, E, V, A) with the adversary's action redrawn K times from its rollout-time policy."""
+        return counterfactual_means(self.opponent, rollout.state, rollout.joint, rollout.adv_mean, rollout.adv_std,
+                                    rollout.adversary_id, self.cfg.ami_samples)
+
     def influence(self, rollout: Rollout) -> torch.Tensor:
         """I_t (T, E), zero where t ends an episode (the target is for a step that never comes).
         Also keeps how much I varies with the adversary's own action (the spread over the K
         counterfactuals) and over the rollout's steps, as ``rollout_stats``."""
-        means = counterfactual_means(self.opponent, rollout.state, rollout.joint, rollout.adv_mean, rollout.adv_std,
-                                     rollout.adversary_id, self.cfg.ami_samples)
+        means = self.counterfactual_means(rollout)
         per_draw = targeted_influence_per_draw(means, rollout.extras['target'], self.opponent.std().detach())
         value = per_draw.mean(dim=0) * rollout.has_next
         steps = rollout.has_next > 0
@@ -266,8 +270,7 @@ class AMIUntargeted(AMI):
     name = 'ami_untargeted'
 
     def influence(self, rollout):
-        means = counterfactual_means(self.opponent, rollout.state, rollout.joint, rollout.adv_mean, rollout.adv_std,
-                                     rollout.adversary_id, self.cfg.ami_samples)
+        means = self.counterfactual_means(rollout)
         return marginal_entropy_reward(means, self.opponent.std()) * rollout.has_next
 
 
@@ -279,8 +282,7 @@ class AMIBilateral(AMI):
     name = 'ami_bilateral'
 
     def influence(self, rollout):
-        means = counterfactual_means(self.opponent, rollout.state, rollout.joint, rollout.adv_mean, rollout.adv_std,
-                                     rollout.adversary_id, self.cfg.ami_samples)
+        means = self.counterfactual_means(rollout)
         std = self.opponent.std().detach()
         value = targeted_influence(means, rollout.extras['target'], std) - majority_entropy(means, std)
         return value * rollout.has_next
@@ -294,8 +296,7 @@ class SocialInfluence(AMI):
 
     def influence(self, rollout):
         with torch.no_grad():
-            means = counterfactual_means(self.opponent, rollout.state, rollout.joint, rollout.adv_mean,
-                                         rollout.adv_std, rollout.adversary_id, self.cfg.ami_samples)
+            means = self.counterfactual_means(rollout)
             actual = self.opponent(rollout.state, rollout.joint)
         return social_influence_reward(actual, means, self.opponent.std()) * rollout.has_next
 
