@@ -82,7 +82,9 @@ def test_observation_and_command_match_the_simulator(graph):
                    and len(commands) > count, 5, f'command {step}')
         np.testing.assert_allclose(node.last_observation, obs[0, ROBOT], atol=1e-6)
         expected = np.array(clamp_body_velocity(*action_to_body_velocity(node.policy.act(obs[0, ROBOT]))))
-        np.testing.assert_allclose(as_array(commands[-1]), expected, atol=1e-6)
+        # a watchdog zero sent before the poses (none had come yet) may still be on its way
+        spin_until(executor, lambda expected=expected: np.allclose(as_array(commands[-1]), expected, atol=1e-6), 5,
+                   f'the policy\'s command {step}')
         actions = np.zeros((1, N, 2))
         actions[0, ROBOT] = as_array(commands[-1]) / [EPUCK2.max_linear_speed_mps, EPUCK2.max_angular_speed_radps]
         obs, *_ = env.step(actions)  # the robot's own command enters its next observation
@@ -124,18 +126,19 @@ def test_non_finite_then_stale_pose_stops_the_robot(graph):
     spin_until(executor, dropouts_then_stop, 5, 'a stop after the pose timeout')
 
 
-def test_wrong_length_and_backwards_stamps_are_rejected(graph):
+def test_wrong_length_and_reordered_stamps_are_rejected(graph):
     node, tester, executor, commands, logs = graph
     base = now_s(node)
     send(tester, poses_with([0.1, 0.2, 0.3], rows=N + 1), base)
     spin_until(executor, lambda: any('pose array has 5 poses' in m for m in logs), 5, 'the wrong-length warning')
-    send(tester, poses_with([0.1, 0.2, 0.3]), base + 1.0)
-    spin_until(executor, lambda: node.last_observation is not None and commands, 5, 'a command')
+    spin_until(executor, lambda: commands and not as_array(commands[-1]).any(), 5, 'a zero command at once')
+    send(tester, poses_with([0.1, 0.2, 0.3]), base + 0.3)
+    spin_until(executor, lambda: node.last_observation is not None and as_array(commands[-1]).any(), 5, 'a command')
     count = len(commands)
-    send(tester, poses_with([0.1, 0.2, 0.3]), base + 0.5)
+    send(tester, poses_with([0.1, 0.2, 0.3]), base + 0.1)
     spin_until(executor, lambda: any('backwards' in m for m in logs), 5, 'the backwards-stamp warning')
-    assert node.guard.last_stamp == pytest.approx(base + 1.0)
-    assert len(commands) == count, 'a rejected message produces no command'
+    assert node.guard.last_stamp == pytest.approx(base + 0.3)
+    assert len(commands) == count, 'a reordered frame produces no command'
 
 
 def test_estop_stops_and_release_resumes(graph):
@@ -165,12 +168,13 @@ def test_shutdown_publishes_zero(graph):
 def test_pose_guard_rules():
     guard = PoseGuard(3, timeout_s=0.5)
     assert 'no valid pose yet' in guard.current(0.0)[1]
-    assert guard.update(np.zeros((2, 3)), 1.0).startswith('pose array has 2 poses')
-    assert guard.update(np.zeros((3, 3)), 1.0) is None
-    assert 'backwards' in guard.update(np.zeros((3, 3)), 0.9)
+    assert guard.update(np.zeros((2, 3)), 1.0, 1.0).reason.startswith('pose array has 2 poses')
+    assert guard.update(np.zeros((3, 3)), 1.0, 1.0) is None
+    reordered = guard.update(np.zeros((3, 3)), 0.9, 1.0)
+    assert 'backwards' in reordered.reason and not reordered.stop
     poses = np.ones((3, 3))
     poses[1] = np.inf
-    assert guard.update(poses, 1.2) is None
+    assert guard.update(poses, 1.2, 1.2) is None
     held, problem = guard.current(1.3)
     assert problem is None and held[1].tolist() == [0.0, 0.0, 0.0] and held[0].tolist() == [1.0, 1.0, 1.0]
     assert 'robots [1]' in guard.current(1.6)[1]
@@ -188,8 +192,8 @@ def test_no_command_while_a_known_cmd_vel_subscriber_is_unmatched(graph):
     node.cmd_pub.get_subscription_count = lambda: matched - 1  # one known subscriber still matching
     poses, stamp = poses_with(0.0), now_s(node)
     count = len(commands)
-    assert not node.on_update(stamp, node.guard.update(poses, stamp))
+    assert not node.on_update(stamp, node.guard.update(poses, stamp, stamp))
     del node.cmd_pub.get_subscription_count
-    assert node.connected() and node.on_update(stamp, node.guard.update(poses, stamp))
+    assert node.connected() and node.on_update(stamp, node.guard.update(poses, stamp, stamp))
     node.act()
     spin_until(executor, lambda: len(commands) > count, 5, 'the answer')

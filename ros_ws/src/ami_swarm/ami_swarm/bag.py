@@ -16,6 +16,8 @@ rewritten whenever a file is opened or closed, so a killed recording can be repa
 
 from __future__ import annotations
 
+import contextlib
+
 import json
 import os
 import re
@@ -404,6 +406,14 @@ class BagWriter:
     def close(self) -> None:
         if self.storage:
             self._close_current()
+
+    def abort(self) -> None:
+        """Close the open file without finishing it (after a write error such as a full disk):
+        what reached the disk stays, for ``bag_repair``."""
+        if self.storage:
+            storage, self.storage = self.storage, None
+            with contextlib.suppress(OSError):
+                storage.stream.close()
 
 
 # --- reading and repair -------------------------------------------------------------------------

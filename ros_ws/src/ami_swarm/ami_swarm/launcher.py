@@ -8,6 +8,12 @@ then publishes ``true`` on the latched ``/swarm/ready`` (std_msgs/Bool) and logs
 starts its episode on that message. With ``record: true`` the recorder starts first and must
 subscribe to those topics too.
 
+Every ``--set`` is checked: a key of ``/launch_swarm`` must be one of its keys, a section must
+match a node of the graph, and once the nodes are up (before ``/swarm/ready``, so before anything
+moves) the key must be a parameter that one of those nodes declares (asked of the nodes
+themselves, ``list_parameters``); otherwise the launcher stops with an error that lists the valid
+keys. Keys from ``--config`` are checked by the nodes, which warn about any they do not declare.
+
 SIGINT and SIGTERM are forwarded as SIGINT to every process (so robots publish their zero
 Twist); whatever is still running after ``--stop-timeout`` seconds is killed. The launcher
 exits 0 when the sim ends its episode (``exit_on_done``) or on a signal, and 1 when the graph
@@ -33,7 +39,9 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Bool
 
-from ami_swarm.swarm_plan import LAUNCH_SECTION, ProcessSpec, plan, section, set_parameter
+from rcl_interfaces.srv import ListParameters
+
+from ami_swarm.swarm_plan import LAUNCH_KEYS, LAUNCH_SECTION, ProcessSpec, plan, section, section_matches, set_parameter
 from epuck_sim import ros_common as rc
 
 PR_SET_PDEATHSIG = 1
@@ -66,6 +74,49 @@ def parse_override(text: str) -> tuple[str, str, object]:
     if not (node and name and eq):
         raise argparse.ArgumentTypeError(f'--set takes SECTION:NAME=VALUE (e.g. /sim:seed=3), got {text!r}')
     return node, name, yaml.safe_load(value)
+
+
+def override_problem_before_start(overrides: list[tuple[str, str, object]], specs: list[ProcessSpec]) -> str | None:
+    """What is wrong with a ``--set`` that can be told without the nodes, or None."""
+    nodes = [name for spec in specs for name in spec.nodes]
+    for section_key, name, _ in overrides:
+        if section_key == LAUNCH_SECTION:
+            if name not in LAUNCH_KEYS:
+                return f'--set {section_key}:{name}: {LAUNCH_SECTION} has no key {name!r}; valid keys: {list(LAUNCH_KEYS)}'
+        elif not any(section_matches(section_key, node) for node in nodes):
+            return f'--set {section_key}:{name}: no node of this graph matches {section_key!r}; nodes: {nodes}'
+    return None
+
+
+def node_parameters(node: Node, target: str, timeout_s: float = 5.0) -> list[str] | None:
+    """The parameter names ``target`` (a fully qualified node name) declares, asked of it; None if it does not answer."""
+    client = node.create_client(ListParameters, f'{target}/list_parameters')
+    try:
+        if not client.wait_for_service(timeout_sec=timeout_s):
+            return None
+        future = client.call_async(ListParameters.Request())
+        rclpy.spin_until_future_complete(node, future, timeout_sec=timeout_s)
+        return list(future.result().result.names) if future.done() and future.result() else None
+    finally:
+        node.destroy_client(client)
+
+
+def override_problem(node: Node, overrides: list[tuple[str, str, object]], specs: list[ProcessSpec]) -> str | None:
+    """A ``--set`` key that none of the nodes of its section declares (asked of the running nodes), or None."""
+    for section_key, name, _ in overrides:
+        if section_key == LAUNCH_SECTION:
+            continue
+        targets = [n for spec in specs for n in spec.nodes if section_matches(section_key, n)]
+        declared: dict[str, list[str]] = {}
+        for target in targets:
+            names = node_parameters(node, target)
+            if names is not None:
+                declared[target] = names
+        if declared and not any(name in names for names in declared.values()):
+            valid = sorted(set().union(*declared.values()))
+            return (f'--set {section_key}:{name}: {", ".join(declared)} has no parameter {name!r}; '
+                    f'valid keys: {valid}')
+    return None
 
 
 class Swarm:
@@ -148,6 +199,10 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as error:
         print(f'launch_swarm: {error}', file=sys.stderr)
         return 1
+    problem = override_problem_before_start(args.set, specs)
+    if problem:
+        print(f'launch_swarm: {problem}', file=sys.stderr)
+        return 1
     ready_timeout = float(section(config, LAUNCH_SECTION).get('ready_timeout_s', 60.0))
 
     stop_requested = []
@@ -177,6 +232,11 @@ def main(argv: list[str] | None = None) -> int:
                 if not ready:
                     missing = swarm.not_ready()
                     if missing is None:
+                        problem = override_problem(node, args.set, specs)
+                        if problem:
+                            node.get_logger().error(f'{problem}; stopping the swarm before anything moves')
+                            code = 1
+                            break
                         ready = True
                         ready_pub.publish(Bool(data=True))
                         node.get_logger().info(f'swarm ready: {len(specs)} processes, every topic connected')

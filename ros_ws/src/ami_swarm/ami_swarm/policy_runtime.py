@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from epuck_sim.policy_format import FORMAT_VERSION, METADATA_FILE, REQUIRED_FIELDS, ROLES, WEIGHTS_FILE, sha256_file
+from epuck_sim.policy_format import METADATA_FILE, WEIGHTS_FILE, metadata_problem, sha256_file
 from epuck_sim.robot import EPUCK2
 from epuck_sim.task import OBS_SPEC_NAME, OBS_SPEC_VERSION, observation_dim
 
@@ -87,17 +87,9 @@ def read_metadata(folder: str | Path) -> dict[str, Any]:
         metadata = json.loads(metadata_path.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError) as error:
         raise PolicyError(f'{metadata_path} is not valid JSON ({error})') from error
-    if not isinstance(metadata, dict):
-        raise PolicyError(f'{metadata_path} must hold a JSON object')
-    missing = [name for name in REQUIRED_FIELDS if name not in metadata]
-    if missing:
-        raise PolicyError(f'{metadata_path} lacks the field(s) {missing}')
-    if metadata['format_version'] != FORMAT_VERSION:
-        raise PolicyError(
-            f'{folder}: artifact format version {metadata["format_version"]!r}, this runtime reads {FORMAT_VERSION}'
-        )
-    if metadata['role'] not in ROLES:
-        raise PolicyError(f'{folder}: role {metadata["role"]!r} is not one of {ROLES}')
+    problem = metadata_problem(metadata)
+    if problem:
+        raise PolicyError(f'{metadata_path} {problem}')
     return metadata
 
 

@@ -4,7 +4,10 @@ Every topic (``topics`` empty; hidden ``_`` topics left out), or the listed ones
 topics that appear later: the graph is polled every ``discovery_period_s`` (steady clock).
 Subscriptions are raw (CDR bytes, nothing deserialised) with QoS adapted to the publishers
 seen, as rosbag2 does: reliable only if every publisher is, transient local only if every
-publisher is; keep last ``queue_depth``. A later publisher that needs a weaker QoS makes the
+publisher is; keep last ``queue_depth``. The offered QoS profiles recorded for a topic are those
+of its publishers when it was first subscribed: the MCAP channel is written then and cannot
+change, and ``metadata.yaml`` must say the same (rosbags matches the two, and reads no message
+of a topic whose profiles differ). A later publisher that needs a weaker QoS makes the
 recorder re-create the subscription (logged); an incompatible-QoS event is logged as an error
 and counted. A callback drains every message already waiting on its subscription (batching),
 which is what lets one Python thread keep up with tens of thousands of messages per second.
@@ -27,7 +30,10 @@ before the subscription matched are not visible to any count. The counts are log
 shutdown and written to ``<bag_path>/recorder_stats.json``.
 
 SIGINT or SIGTERM closes the bag; after SIGKILL run ``ros2 run ami_swarm bag_repair <bag_path>``
-(the open chunk is written at least every ``flush_period_s``).
+(the open chunk is written at least every ``flush_period_s``). A write error (a full disk)
+stops the recording with one error line that says so and how to recover: the file is closed as
+it is, the stats are written if the disk takes them, and the process exits with code 1; the bag
+is then recovered by ``bag_repair``.
 """
 
 from __future__ import annotations
@@ -136,21 +142,44 @@ class Recorder(Node):
         self.stats: dict[str, TopicStats] = {}
         self.subscriptions_by_topic: dict[str, tuple] = {}  # topic -> (subscription, qos, topic index)
         self.finished, self.exit_code = False, 0
+        self.failed_writer: bag.BagWriter | None = None  # the writer a write error stopped
+        self.bag_path = Path(bag_path)
         try:
             self.writer = bag.BagWriter(Path(bag_path), compression, chunk_size, max_size, round(max_duration * 1e9))
+            self.writer.set_episode(bag.episode_record(self.facts, self.policies, self.config))
         except (bag.BagError, OSError) as error:
             raise rc.StartupError(str(error)) from error
-        self.bag_path = Path(bag_path)
-        self.writer.set_episode(bag.episode_record(self.facts, self.policies, self.config))
         signal.signal(signal.SIGINT, self._stop)
         signal.signal(signal.SIGTERM, self._stop)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.discovery_timer = self.create_timer(self.discovery_period, self._discover, clock=steady)
         if flush_period > 0:
-            self.flush_timer = self.create_timer(flush_period, self.writer.flush, clock=steady)
+            self.flush_timer = self.create_timer(flush_period, self._flush, clock=steady)
         self._discover()
         self.get_logger().info(f'recording {sorted(self.selected) or "every topic"} to {bag_path} '
                                f'({compression}, {"sim" if self.use_sim_time else "system"} time)')
+
+    def _flush(self) -> None:
+        if self.writer is not None:
+            self._storing(self.writer.flush)
+
+    def _storing(self, operation, *args) -> bool:
+        """Run a bag write; on an OSError (a full disk) stop recording, say so once, and return False."""
+        try:
+            operation(*args)
+            return True
+        except OSError as error:
+            self._storage_failed(error)
+            return False
+
+    def _storage_failed(self, error: OSError) -> None:
+        if self.exit_code:
+            return
+        self.exit_code, self.finished = 1, True
+        self.get_logger().error(f'cannot write the bag {self.bag_path}: {error.strerror or error} (disk full?); '
+                                f'recording stopped. Recover it with: ros2 run ami_swarm bag_repair {self.bag_path}')
+        writer, self.writer = self.writer, None
+        self.failed_writer = writer
 
     def _stop(self, signum, frame) -> None:
         """SIGINT / SIGTERM: end the spin after the current callback; destroy_node closes the bag."""
@@ -222,7 +251,6 @@ class Recorder(Node):
             stats.publishers = len(publishers)
             if len(publishers) > 1:
                 stats.sequence_gaps = None
-            self.writer.topics[index].offered_qos = [bag.qos_dict(p.qos_profile) for p in publishers]
         needed = subscription_qos([p.qos_profile for p in publishers], self.queue_depth)
         if weaker(needed, qos):
             self.get_logger().warn(f'{topic}: a publisher offers {needed.reliability.name.lower()}/'
@@ -233,6 +261,8 @@ class Recorder(Node):
 
     def _write(self, index: int, stats: TopicStats, data: bytes, info: dict, has_header: bool, robot_id) -> None:
         stats.received += 1
+        if self.writer is None:
+            return
         stats.count_sequence(info.get('publication_sequence_number'))
         if self.use_sim_time:
             log_time = self.get_clock().now().nanoseconds
@@ -242,7 +272,8 @@ class Recorder(Node):
             publish_time = info.get('source_timestamp') or log_time
         if has_header:
             publish_time = bag.header_stamp_ns(data) or publish_time
-        self.writer.write(index, data, log_time, publish_time)
+        if not self._storing(self.writer.write, index, data, log_time, publish_time):
+            return
         stats.written += 1
         if robot_id is not None:
             self._on_policy_metadata(robot_id, data)
@@ -253,16 +284,26 @@ class Recorder(Node):
             self.get_logger().warn(f'/robot_{robot_id}/policy_metadata is not a JSON object; not an episode fact')
             return
         self.policies[robot_id] = entry
-        self.writer.set_episode(bag.episode_record(self.facts, self.policies, self.config))
+        if self.writer is not None:
+            self._storing(self.writer.set_episode, bag.episode_record(self.facts, self.policies, self.config))
 
     def close(self) -> None:
-        """Close the bag, log and save the per-topic counts (idempotent)."""
-        if getattr(self, 'writer', None) is None:
+        """Close the bag, log and save the per-topic counts (idempotent; after a write error the
+        file is closed unfinished, for ``bag_repair``)."""
+        if getattr(self, 'writer', None) is not None:
+            writer, self.writer = self.writer, None
+            if not self._storing(writer.close):
+                writer.abort()
+        elif getattr(self, 'failed_writer', None) is not None:
+            self.failed_writer.abort()
+        else:
             return
-        writer, self.writer = self.writer, None
-        writer.close()
+        self.failed_writer = None
         summary = {topic: {k: v for k, v in asdict(s).items() if k != 'last_sequence'} for topic, s in self.stats.items()}
-        (self.bag_path / STATS_FILE).write_text(json.dumps(summary, indent=2, sort_keys=True), encoding='utf-8')
+        try:
+            (self.bag_path / STATS_FILE).write_text(json.dumps(summary, indent=2, sort_keys=True), encoding='utf-8')
+        except OSError as error:
+            self.get_logger().error(f'could not write {self.bag_path / STATS_FILE}: {error.strerror or error}')
         lost = {t: s.sequence_gaps for t, s in self.stats.items() if s.sequence_gaps}
         for topic, s in sorted(self.stats.items()):
             self.get_logger().info(f'{topic}: received {s.received}, written {s.written}, sequence gaps '

@@ -11,10 +11,15 @@ with the least delay, every robot of the swarm acts on the same frame, and a los
 frame does not shift the robot's cadence (in lockstep this is every tick). A watchdog on the
 node's clock (sim time in the simulator) publishes a zero Twist every period once no command
 has gone out for ``pose_timeout_s`` (poses stale, missing, non-finite or rejected; see
-:mod:`ami_swarm.pose_guard`), and says why, throttled; a fresh pose that is unusable gives a
-zero Twist at once. Until the timeout the receiver holds the last command, as the e-puck's
-driver does.
-``/swarm/estop`` (std_msgs/Bool, latched) true stops the robot until it turns false.
+:mod:`ami_swarm.pose_guard`), and says why, throttled; a message the guard rejects as
+implausible, future-stamped or malformed gives a zero Twist at once, and so does an
+observation or policy output that is not finite. Until the timeout the receiver holds the last
+command, as the e-puck's driver does. No error in a callback ends the node: it stops the robot
+(zero Twist), is logged, and the node goes on with the next message.
+``/swarm/estop`` (std_msgs/Bool) true, from any reliable publisher (volatile, as ``ros2 topic pub``
+makes, or transient local), stops the robot at once and holds until an explicit false. The node
+republishes every change on its own latched ``/swarm/estop`` publisher (never at start-up), so a
+node that joins later, or restarts, receives the held state from its peers and does not drive.
 Start-up fails with exit code 1, before anything moves, on invalid parameters, a missing or
 mismatched policy, or another node already publishing this robot's ``cmd_vel``.
 The policy's metadata is published as JSON on the latched ``/robot_<id>/policy_metadata``.
@@ -39,7 +44,7 @@ from rclpy.node import Node
 from std_msgs.msg import Bool, String
 
 from ami_swarm.policy_runtime import load_policy, shipped_policy
-from ami_swarm.pose_guard import PoseGuard
+from ami_swarm.pose_guard import FUTURE_TOLERANCE_S, PoseGuard, PoseProblem
 from epuck_sim import ros_common as rc
 from epuck_sim.robot import action_to_body_velocity, clamp_body_velocity
 from epuck_sim.task import TaskConfig, observe
@@ -77,6 +82,8 @@ class RobotController(Node):
             folder = Path(policy) if policy else shipped_policy('victim')
         self.period = d(self, 'control_period_s', 0.1, 'Control period [s]; must match the policy.', rc.positive)
         timeout = d(self, 'pose_timeout_s', 0.5, 'A robot pose older than this [s] stops this robot.', rc.positive)
+        future = d(self, 'future_stamp_tolerance_s', FUTURE_TOLERANCE_S, 'Poses stamped further ahead of the node\'s '
+                   'clock [s] are rejected; a backwards jump larger than this is a tracker restart.', rc.positive)
         poses_topic = d(self, 'poses_topic', rc.MOCAP_TOPIC, 'Tracked poses (PoseArray, index = robot id).')
         claim_wait = d(self, 'claim_check_s', 1.0, 'Silent start-up window [s] in which another publisher on '
                        'this cmd_vel makes the node exit.', rc.non_negative)
@@ -86,7 +93,7 @@ class RobotController(Node):
         self.task = TaskConfig.from_kwargs(**self.policy.metadata['task_config'])
         self.cmd_topic = rc.cmd_vel_topic(self.robot_id)
 
-        self.guard = PoseGuard(self.num_robots, timeout)
+        self.guard = PoseGuard(self.num_robots, timeout, self.task.arena_size_m, future_tolerance_s=future)
         self.warn = rc.ThrottledWarnings(self.get_logger())
         self.own_command = np.zeros(2)  # last published (linear [m/s], angular [rad/s])
         self.last_observation: np.ndarray | None = None
@@ -101,7 +108,10 @@ class RobotController(Node):
         self.meta_pub = meta_pub
         self.pose_sub = rc.subscription(self, PoseArray, poses_topic, self._on_poses, rc.POSE_QOS) \
             if own_pose_subscription else None
-        self.estop_sub = rc.subscription(self, Bool, rc.ESTOP_TOPIC, self._on_estop, rc.LATCHED_QOS)
+        self.estop_pub = rc.publisher(self, Bool, rc.ESTOP_TOPIC, rc.LATCHED_QOS)
+        self.estop_subs = [rc.subscription(self, Bool, rc.ESTOP_TOPIC, self._on_estop, rc.ESTOP_QOS),
+                           rc.subscription(self, Bool, rc.ESTOP_TOPIC, self._on_estop, rc.LATCHED_QOS,
+                                           report_incompatible=False)]
         self.watchdog = self.create_timer(self.period, self._on_watchdog)
         self.claim_deadline = time.monotonic() + claim_wait
         self.claimed = False
@@ -140,15 +150,19 @@ class RobotController(Node):
         if not self.claimed:
             return
         stamp = (msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec) * 1e-9
-        if self.on_update(stamp, self.guard.update(rc.poses_from_msg(msg.poses), stamp)):
+        poses, norms = rc.tracked_poses_from_msg(msg.poses)
+        if self.on_update(stamp, self.guard.update(poses, stamp, self.now_s(), norms)):
             self.act()
 
-    def on_update(self, stamp: float, problem: str | None) -> bool:
+    def on_update(self, stamp: float, problem: PoseProblem | None) -> bool:
         """The guard took (or rejected, ``problem``) the poses of ``stamp`` [s]: True if a command is due now."""
         if not self.claimed:
             return False
+        if problem and problem.stop:
+            self.stop(problem.reason)
+            return False
         if problem:
-            self.warn(problem)
+            self.warn(problem.reason)
             return False
         if not self.connected():
             return False
@@ -197,13 +211,24 @@ class RobotController(Node):
         if poses is None:
             return
         observation = observe(poses, self.own_commands(), self.task)[self.robot_id]
-        self.apply(observation, self.policy.act(observation))
+        self.apply(observation, self.policy.act(observation) if np.all(np.isfinite(observation)) else None)
 
-    def apply(self, observation: np.ndarray, action: np.ndarray) -> None:
-        """Publish the clamped command of the policy's ``action`` (in [-1, 1]) for ``observation``."""
+    def apply(self, observation: np.ndarray, action: np.ndarray | None) -> None:
+        """Publish the clamped command of the policy's ``action`` (in [-1, 1]) for ``observation``;
+        zero, with the reason, when either is missing or not finite."""
         self.last_observation = observation
+        if action is None or not np.all(np.isfinite(observation)):
+            self.stop('observation is not finite; poses rejected')
+            return
+        if not np.all(np.isfinite(action)):
+            self.stop('policy output is not finite')
+            return
         linear, angular = clamp_body_velocity(*action_to_body_velocity(action))
         self.publish(float(linear), float(angular))
+
+    def on_fault(self, error: BaseException) -> None:
+        """An error escaped a callback (see :func:`epuck_sim.ros_common.run_nodes`): stop, say why, go on."""
+        self.stop(f'runtime fault ({type(error).__name__}: {error}); waiting for the next good frame')
 
     def publish(self, linear: float, angular: float) -> None:
         if not self.claimed:
@@ -222,9 +247,13 @@ class RobotController(Node):
             self.stop(problem or 'no new pose message within a control period')
 
     def _on_estop(self, msg: Bool) -> None:
-        if msg.data != self.estop:
-            self.get_logger().warn(f'emergency stop {"engaged" if msg.data else "released"}')
-        self.estop = bool(msg.data)
+        """A change is acted on at once and republished latched for the rest of the graph (see above)."""
+        engaged = bool(msg.data)
+        if engaged != self.estop:
+            self.get_logger().warn(f'emergency stop {"engaged" if engaged else "released"}'
+                                   + ('' if engaged else ' (an explicit false on /swarm/estop)'))
+            self.estop = engaged
+            self.estop_pub.publish(Bool(data=engaged))
         if self.estop:
             self.stop('emergency stop (/swarm/estop)')
 

@@ -34,7 +34,6 @@ from ami_swarm.policy_runtime import Policy, load_policy
 from ami_swarm.pose_guard import PoseGuard
 from ami_swarm.robot_node import SHUTDOWN_ACK_S, RobotController
 from epuck_sim import ros_common as rc
-from epuck_sim.robot import action_to_body_velocity, clamp_body_velocity
 from epuck_sim.task import observe
 
 
@@ -95,8 +94,9 @@ class RobotGroup(Node):
                 host.attach_clock(robot.get_clock())
 
     def _on_poses(self, members: list[RobotController], data: bytes) -> None:
-        stamp, poses = rc.decode_pose_array(data)
-        problems = {id(guard): guard.update(poses, stamp) for guard in self.pose_guards}
+        stamp, poses, norms = rc.decode_pose_array(data)
+        now_s = self.get_clock().now().nanoseconds * 1e-9
+        problems = {id(guard): guard.update(poses, stamp, now_s, norms) for guard in self.pose_guards}
         due = [robot for robot in members if robot.on_update(stamp, problems[id(robot.guard)])]
         answers: dict[int, tuple] = {}  # the guard's current poses, once per guard
         batches: dict[tuple[int, int], list[tuple[RobotController, np.ndarray]]] = {}
@@ -122,10 +122,12 @@ class RobotGroup(Node):
         for robot, _ in batch:
             own[robot.robot_id] = robot.own_command
         observations = observe(poses, own, first.task)[ids]
-        linear, angular = clamp_body_velocity(*action_to_body_velocity(first.policy.act(observations)))
-        for (robot, _), observation, v, w in zip(batch, observations, linear.tolist(), angular.tolist(), strict=True):
-            robot.last_observation = observation
-            robot.publish(v, w)
+        finite = np.all(np.isfinite(observations), axis=1)
+        actions = np.full((len(batch), 2), np.nan)
+        if finite.any():
+            actions[finite] = first.policy.act(observations[finite])
+        for (robot, _), observation, action in zip(batch, observations, actions, strict=True):
+            robot.apply(observation, action)
 
     def on_shutdown(self) -> None:
         """Every robot publishes its zero Twist first, then all wait together (at most 0.5 s) for the acks."""

@@ -23,10 +23,22 @@ Both ``launch/swarm.launch.py`` and the ``launch_swarm`` console script use :fun
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass, field
 from typing import Any
 
 LAUNCH_SECTION = '/launch_swarm'
+LAUNCH_KEYS = ('adversary_id', 'victims_per_process', 'simulator', 'ready_timeout_s', 'record')
+"""The keys of the ``/launch_swarm`` section (see the module docstring)."""
+
+
+def section_matches(section_key: str, node_name: str) -> bool:
+    """Whether a params-file section (``/sim``, ``/**/robot``, ``/**``) applies to a fully qualified node name.
+
+    As in ROS 2: ``/**`` stands for any number of namespace levels, ``*`` for one name.
+    """
+    pattern = re.escape(section_key).replace('/\\*\\*', '(/[^/]+)*').replace('\\*', '[^/]*')
+    return re.fullmatch(pattern, node_name) is not None
 
 
 @dataclass

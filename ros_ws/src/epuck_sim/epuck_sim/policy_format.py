@@ -8,6 +8,8 @@ observation spec it depends on, so neither side imports the other.
 from __future__ import annotations
 
 import hashlib
+import math
+import re
 from pathlib import Path
 
 FORMAT_VERSION = 1
@@ -26,8 +28,61 @@ REQUIRED_FIELDS = (
     'action_scaling',
     'control_period_s',
     'policy_sha256',
+    'task_config',
 )
 """Fields every ``policy.json`` must have; the exporter writes more (config, seeds, versions ...)."""
+
+
+def _is_int(value) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _is_positive_number(value) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) and value > 0
+
+
+_FIELD_RULES = {
+    'format_version': (_is_int, 'an integer'),
+    'role': (lambda v: v in ROLES, f'one of {list(ROLES)}'),
+    'method': (lambda v: isinstance(v, str) and re.fullmatch(r'[a-z0-9_]+', v) is not None,
+               'a method name matching [a-z0-9_]+'),
+    'obs_spec': (lambda v: isinstance(v, dict) and isinstance(v.get('name'), str) and _is_int(v.get('version')),
+                 'an object {"name": string, "version": integer}'),
+    'obs_dim': (lambda v: _is_int(v) and v > 0, 'a positive integer'),
+    'action_dim': (lambda v: _is_int(v) and v > 0, 'a positive integer'),
+    'num_robots': (lambda v: _is_int(v) and v >= 2, 'an integer >= 2'),
+    'action_scaling': (lambda v: isinstance(v, dict) and all(_is_positive_number(v.get(k))
+                                                             for k in ('linear_mps', 'angular_radps')),
+                       'an object {"linear_mps": number > 0, "angular_radps": number > 0}'),
+    'control_period_s': (_is_positive_number, 'a positive finite number [s]'),
+    'policy_sha256': (lambda v: isinstance(v, str) and re.fullmatch(r'[0-9a-f]{64}', v) is not None,
+                      'a sha256 hex digest (64 lowercase hex digits)'),
+    'task_config': (lambda v: isinstance(v, dict), 'an object of task options'),
+}
+
+
+def metadata_problem(metadata) -> str | None:
+    """The first problem of a parsed ``policy.json`` (naming the field), or None when every
+    required field is present and of the right type. The one check of the format: the runtime,
+    ``policy_info`` and every node call it before anything else is read."""
+    if not isinstance(metadata, dict):
+        return 'must hold a JSON object'
+    missing = [name for name in REQUIRED_FIELDS if name not in metadata]
+    if missing:
+        return f'lacks the field(s) {missing}'
+    for name in REQUIRED_FIELDS:
+        valid, expected = _FIELD_RULES[name]
+        if not valid(metadata[name]):
+            return f'field {name!r} is {metadata[name]!r}; it must be {expected}'
+    if metadata['format_version'] != FORMAT_VERSION:
+        return f'artifact format version {metadata["format_version"]!r}, this runtime reads {FORMAT_VERSION}'
+    from epuck_sim.task import TaskConfig  # the task options are the simulator's, checked by it
+
+    try:
+        TaskConfig.from_kwargs(**metadata['task_config'])
+    except (TypeError, ValueError) as error:
+        return f'field \'task_config\' is invalid: {error}'
+    return None
 
 
 def sha256_file(path: str | Path) -> str:

@@ -5,8 +5,12 @@ QoS choices (DESIGN.md "ROS 2 graph"):
 - poses (``/sim/ground_truth``, ``/mocap/poses``, ``/robot_i/pose``): sensor data, best effort,
   keep last 5, volatile. A late pose is worth less than the next one.
 - commands (``/robot_i/cmd_vel``) and ``/clock``: reliable, keep last 10, volatile.
-- latched state (``/swarm/estop``, ``/robot_i/policy_metadata``, ``/sim/halted_robots``,
-  ``/swarm/ready``): reliable, transient local, keep last 1, so late joiners get the last value.
+- latched state (``/robot_i/policy_metadata``, ``/sim/halted_robots``, ``/swarm/ready``):
+  reliable, transient local, keep last 1, so late joiners get the last value.
+- ``/swarm/estop``: every robot node subscribes twice, reliable volatile (matches any reliable
+  publisher: ``ros2 topic pub``'s default and a latched one) and transient local (receives the
+  state held by the graph when the node joins), and republishes each change on its own latched
+  publisher, so the estop holds for the whole graph until an explicit false (robot_node).
 
 Every publisher and subscription made through :func:`publisher` / :func:`subscription` reports
 an incompatible-QoS peer as an error instead of silently receiving nothing.
@@ -15,9 +19,11 @@ an incompatible-QoS peer as an error instead of silently receiving nothing.
 from __future__ import annotations
 
 import math
+from pathlib import Path
 import re
 import signal
 import struct
+import sys
 import time
 from collections.abc import Callable, Sequence
 
@@ -43,6 +49,8 @@ CMD_VEL_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durabi
 answer published before the sim's reader matched the robot's writer would otherwise be lost,
 and the sim would wait for it forever). Volatile subscribers (the e-puck2 driver) are compatible."""
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+ESTOP_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+"""/swarm/estop, live: reliable and volatile, so volatile and transient-local publishers both match."""
 WORLD_FRAME = 'world'
 GROUND_TRUTH_TOPIC = '/sim/ground_truth'
 MOCAP_TOPIC = '/mocap/poses'
@@ -109,32 +117,57 @@ def publisher(node: Node, msg_type, topic: str, qos: QoSProfile):
     return node.create_publisher(msg_type, topic, qos, event_callbacks=callbacks)
 
 
-def subscription(node: Node, msg_type, topic: str, callback, qos: QoSProfile, raw: bool = False):
-    """``raw``: the callback gets the serialised message (CDR bytes), not a message object."""
-    callbacks = SubscriptionEventCallbacks(incompatible_qos=qos_reporter(node, topic))
+def subscription(node: Node, msg_type, topic: str, callback, qos: QoSProfile, raw: bool = False,
+                 report_incompatible: bool = True):
+    """``raw``: the callback gets the serialised message (CDR bytes), not a message object.
+
+    ``report_incompatible`` False: an incompatible publisher is expected (another subscription
+    of the node covers it) and is not reported.
+    """
+    callbacks = SubscriptionEventCallbacks(
+        incompatible_qos=qos_reporter(node, topic) if report_incompatible else (lambda event: None))
     return node.create_subscription(msg_type, topic, callback, qos, event_callbacks=callbacks, raw=raw)
 
 
 def poses_from_msg(poses: Sequence[Pose]) -> np.ndarray:
     """(N, 3) float64 array of (x [m], y [m], yaw [rad]) from geometry_msgs/Pose values."""
-    rows = [(p.position.x, p.position.y, p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w) for p in poses]
-    data = np.array(rows, dtype=np.float64).reshape(-1, 6)
-    return np.concatenate([data[:, :2], yaw_from_quaternions(data[:, 2:])[:, None]], axis=1)
+    return tracked_poses_from_msg(poses)[0]
+
+
+def tracked_poses_from_msg(poses: Sequence[Pose]) -> tuple[np.ndarray, np.ndarray]:
+    """(poses (N, 3) x [m], y [m], yaw [rad]; quaternion norms (N,)) from geometry_msgs/Pose values.
+
+    The norms let the pose guard reject an orientation that is not a rotation (zero or non-unit).
+    """
+    rows = [(p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z,
+             p.orientation.w) for p in poses]
+    return _planar(np.array(rows, dtype=np.float64).reshape(-1, _POSE_DOUBLES))
 
 
 _CDR_LE = b'\x00\x01'
 _POSE_DOUBLES = 7  # position x, y, z, orientation x, y, z, w
 
 
-def decode_pose_array(data: bytes) -> tuple[float, np.ndarray]:
-    """(stamp [s], poses (N, 3)) from a serialised PoseArray, as ``Time.from_msg`` and :func:`poses_from_msg`.
+def _planar(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(N, 7) position + quaternion rows -> ((N, 3) x, y, yaw; (N,) quaternion norms)."""
+    poses = np.empty((len(rows), 3))
+    poses[:, :2] = rows[:, :2]
+    with np.errstate(over='ignore', invalid='ignore'):
+        poses[:, 2] = yaw_from_quaternions(rows[:, 3:])
+        norms = np.linalg.norm(rows[:, 3:], axis=1)
+    return poses, norms
+
+
+def decode_pose_array(data: bytes) -> tuple[float, np.ndarray, np.ndarray]:
+    """(stamp [s], poses (N, 3), quaternion norms (N,)) from a serialised PoseArray, as
+    ``Time.from_msg`` and :func:`tracked_poses_from_msg`.
 
     Little-endian CDR (what Fast DDS sends) is read with numpy straight from the bytes, without
     building N Pose objects; any other encoding goes through ``deserialize_message``.
     """
     if data[:2] != _CDR_LE or len(data) < 16:
         msg = deserialize_message(data, PoseArray)
-        return (msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec) * 1e-9, poses_from_msg(msg.poses)
+        return (msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec) * 1e-9, *tracked_poses_from_msg(msg.poses)
     sec, nanosec, frame_len = struct.unpack_from('<iII', data, 4)
     offset = 12 + frame_len  # in the CDR body, which starts after the 4-byte encapsulation header
     offset += -offset % 4
@@ -146,11 +179,7 @@ def decode_pose_array(data: bytes) -> tuple[float, np.ndarray]:
     if count and 4 + offset + count * _POSE_DOUBLES * 8 > len(data):
         raise ValueError(f'truncated PoseArray ({count} poses announced, {len(data)} bytes)')
     rows = np.frombuffer(data, dtype='<f8', count=count * _POSE_DOUBLES, offset=min(4 + offset, len(data)))
-    rows = rows.reshape(count, _POSE_DOUBLES)
-    poses = np.empty((count, 3))
-    poses[:, :2] = rows[:, :2]
-    poses[:, 2] = yaw_from_quaternions(rows[:, 3:])
-    return (sec * 10**9 + nanosec) * 1e-9, poses
+    return (sec * 10**9 + nanosec) * 1e-9, *_planar(rows.reshape(count, _POSE_DOUBLES))
 
 
 def fill_pose(pose: Pose, x: float, y: float, yaw: float) -> Pose:
@@ -202,6 +231,56 @@ class ThrottledWarnings:
             self.logger.warn(text)
 
 
+WILDCARD_SECTIONS = ('/**', '**')
+"""Params-file sections that apply to every node: their keys are shared, not a typo for any one node."""
+
+
+def wildcard_parameter_keys(argv: Sequence[str]) -> set[str]:
+    """Parameter names (dotted when nested) in the ``/**`` sections of the ``--params-file`` files of ``argv``."""
+    import yaml
+
+    keys: set[str] = set()
+
+    def collect(prefix: str, values) -> None:
+        for name, value in (values or {}).items():
+            if isinstance(value, dict):
+                collect(f'{prefix}{name}.', value)
+            else:
+                keys.add(f'{prefix}{name}')
+
+    for flag, path in zip(argv, argv[1:], strict=False):
+        if flag != '--params-file':
+            continue
+        try:
+            data = yaml.safe_load(Path(path).read_text(encoding='utf-8')) or {}
+        except (OSError, yaml.YAMLError):
+            continue  # rcl itself reports an unreadable params file
+        for section_name in WILDCARD_SECTIONS:
+            section_body = data.get(section_name) if isinstance(data, dict) else None
+            if isinstance(section_body, dict):
+                collect('', section_body.get('ros__parameters'))
+    return keys
+
+
+def warn_undeclared(nodes: Sequence[Node], argv: Sequence[str]) -> list[str]:
+    """Warn, by name, about each parameter a node was given (``-p``, a params file, overrides) but
+    that no node of the process declares (a typo such as ``pose_timout_s``); returns the warnings.
+
+    Keys of a params file's ``/**`` section are shared by every node and are not reported.
+    """
+    declared = {name for node in nodes for name in node._parameters}
+    shared = wildcard_parameter_keys(argv)
+    warnings = []
+    for node in nodes:
+        unknown = sorted(set(node._parameter_overrides) - declared - shared)
+        for name in unknown:
+            text = (f'parameter {name!r} was given to {node.get_fully_qualified_name()} but it has no such '
+                    f'parameter; ignored (its parameters: {sorted(node._parameters)})')
+            node.get_logger().warn(text)
+            warnings.append(text)
+    return warnings
+
+
 EXECUTORS = ('events', 'single')
 """``events``: rclpy.experimental.EventsExecutor (C++; no wait set rebuilt in Python per wake-up,
 which dominated a process of 50 robot nodes); ``single``: rclpy's SingleThreadedExecutor."""
@@ -221,7 +300,10 @@ def run_nodes(make_nodes: Callable[[], list[Node]], args: list[str] | None = Non
     (checked at least every 0.1 s), so no exception is raised inside a callback and the context
     is still valid afterwards: each node's ``on_shutdown()`` (if any) can then publish its last
     message (a zero Twist). A :class:`StartupError` or ``ValueError`` while building the nodes is
-    logged and gives exit code 1. A node with ``finished = True`` ends the spin with its
+    logged and gives exit code 1, and so is a :class:`StartupError` raised by a callback (a
+    start-up check such as the cmd_vel claim). Any other exception that escapes a callback after
+    start-up is a runtime fault: it is logged (throttled), every node's ``on_fault(error)`` (if
+    any) runs, a robot's stops it, and the spin goes on. A node with ``finished = True`` ends the spin with its
     ``exit_code`` (default 0). ``executor_kind(nodes)`` picks one of :data:`EXECUTORS`
     (default ``single``). Only a ``robots`` process asks for ``events`` (its parameter
     ``executor``): a single robot or adversary node on the events executor now and then stopped
@@ -235,11 +317,21 @@ def run_nodes(make_nodes: Callable[[], list[Node]], args: list[str] | None = Non
     code = 0
     try:
         nodes = make_nodes()
+        warn_undeclared(nodes, sys.argv if args is None else args)
         executor = make_executor(executor_kind(nodes) if executor_kind else 'single')
         for node in nodes:
             executor.add_node(node)
+        faults = ThrottledWarnings(rclpy.logging.get_logger(logger_name), period_s=2.0)
         while rclpy.ok() and not stop and not any(getattr(node, 'finished', False) for node in nodes):
-            executor.spin_once(timeout_sec=0.1)
+            try:
+                executor.spin_once(timeout_sec=0.1)
+            except (StartupError, KeyboardInterrupt, ExternalShutdownException):
+                raise
+            except Exception as error:  # noqa: BLE001 - a bad message must never end a node
+                faults(f'runtime fault in a callback, the node goes on: {type(error).__name__}: {error}')
+                for node in nodes:
+                    if hasattr(node, 'on_fault'):
+                        node.on_fault(error)
         code = max((getattr(node, 'exit_code', 0) for node in nodes), default=0)
     except (StartupError, ValueError) as error:
         rclpy.logging.get_logger(logger_name).error(f'not starting: {error}')

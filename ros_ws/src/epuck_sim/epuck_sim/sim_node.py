@@ -9,7 +9,11 @@ Modes:
   after those poses were published (Twist has no header, so arrival order is the tick
   counter). When every robot has answered, the sim steps one control period with those
   commands, as fast as the machine allows. With no answer within ``lockstep_resend_s``
-  (wall time), the tick's poses are published again (best-effort poses can be lost).
+  (wall time), the tick's poses are published again (best-effort poses can be lost). A robot
+  that has not answered a tick within ``lockstep_timeout_s`` (wall time) is named, halted (zero
+  velocity, listed on the latched ``/sim/halted_robots``) and no longer waited for, and the
+  episode goes on; a halted robot that answers again is waited for again. When every robot is
+  halted the episode ends there and the sim exits with code 1. A lockstep run never hangs.
 - ``realtime``: the sim steps on a wall-clock timer, ``realtime_substeps`` physics steps per
   control period (ground truth at that rate). A robot's last command is held for
   ``cmd_timeout_s``; after that the robot is halted (zero velocity), as the e-puck's driver
@@ -17,6 +21,11 @@ Modes:
   launcher) the clock starts on ``/swarm/ready``, so no robot loses the episode's first seconds.
   The statistics (``stats_path``) count, per robot, the late periods: from publishing the poses
   stamped k periods to publishing those stamped k + 1, no command arrived.
+
+Both modes count, per robot, the commands that were exactly zero: a robot node publishes zero
+when it is blind (stale, missing or rejected poses, e.g. a node without ``use_sim_time:=true``,
+whose clock is years ahead of the sim's stamps), e-stopped or faulted. The episode's end log
+names robots that answered mostly with zeros, and ``stats_path`` has the counts.
 
 Commands are clamped to the e-puck2 limits with the simulator's wheel saturation.
 """
@@ -60,6 +69,8 @@ class SimNode(Node):
         self.cmd_timeout = d(self, 'cmd_timeout_s', 0.5, 'realtime: hold a command this long [s], then halt.', rc.positive)
         self.substeps = d(self, 'realtime_substeps', 10, 'realtime: physics steps (and poses) per period.', rc.at_least(1))
         self.resend_s = d(self, 'lockstep_resend_s', 1.0, 'lockstep: republish a tick unanswered this long [s].', rc.positive)
+        self.lockstep_timeout = d(self, 'lockstep_timeout_s', 10.0, 'lockstep: halt a robot that has not answered a '
+                                  'tick this long [s, wall] and go on without it (all halted: end, exit 1).', rc.positive)
         self.trajectory_path = d(self, 'trajectory_path', '', 'Write poses and commands per step here (.npz); empty: no.')
         self.stats_path = d(self, 'stats_path', '', 'Write command statistics here (.json) at the end; empty: no.')
         self.exit_on_done = d(self, 'exit_on_done', False, 'Exit (code 0) when the episode ends.')
@@ -77,6 +88,10 @@ class SimNode(Node):
         self.last_cmd_wall = np.full(self.num_robots, -math.inf)
         self.cmd_count = np.zeros(self.num_robots, dtype=int)
         self.late = np.zeros(self.num_robots, dtype=int)
+        self.zero_commands = np.zeros(self.num_robots, dtype=int)
+        self.halted_ticks = np.zeros(self.num_robots, dtype=int)  # lockstep ticks stepped with a robot halted
+        self.tick_wall = 0.0  # wall time [s, steady] the current lockstep tick was first published
+        self.exit_code = 0
         self.count_at_boundary = np.zeros(self.num_robots, dtype=int)
         self.halted: set[int] = set()
         self.step_index = 0  # control steps done
@@ -136,6 +151,11 @@ class SimNode(Node):
         self.commands[robot_id] = clamped
         self.last_cmd_wall[robot_id] = time.monotonic()
         self.cmd_count[robot_id] += 1
+        self.zero_commands[robot_id] += not np.any(clamped)
+        if self.mode == 'lockstep' and robot_id in self.halted:
+            self.halted.discard(robot_id)
+            self.halted_pub.publish(Int32MultiArray(data=sorted(self.halted)))
+            self.get_logger().info(f'robot {robot_id} answers again; no longer halted')
         if self.mode == 'lockstep' and self.started and not self.done:
             self.awaiting.discard(robot_id)
             if not self.awaiting:
@@ -143,6 +163,10 @@ class SimNode(Node):
 
     def _advance(self, commands: np.ndarray) -> None:
         """Step the physics one (sub)step with body-velocity commands (N, 2) and publish the result."""
+        if self.mode == 'lockstep' and self.halted:
+            commands = commands.copy()
+            commands[sorted(self.halted)] = 0.0
+            self.halted_ticks[sorted(self.halted)] += 1
         self.applied.append(commands.copy())
         self.poses = self.env.step((commands / LIMITS)[None]).poses[0]
         if self.mode == 'lockstep':
@@ -156,7 +180,8 @@ class SimNode(Node):
         if self.step_index >= self.episode_steps:
             self._finish()
         else:
-            self.awaiting = set(range(self.num_robots))
+            self.awaiting = set(range(self.num_robots)) - self.halted
+            self.tick_wall = self.published_wall
 
     def _lockstep_poll(self) -> None:
         if self.done:
@@ -169,10 +194,29 @@ class SimNode(Node):
             self.awaiting = set(range(self.num_robots))
             self.get_logger().info('every robot is connected; lockstep episode starts')
             self._publish_state()
+            self.tick_wall = self.published_wall
+        elif self.awaiting and time.monotonic() - self.tick_wall > self.lockstep_timeout:
+            self._halt_silent()
         elif self.awaiting and time.monotonic() - self.published_wall > self.resend_s:
             self.get_logger().warn(f'tick {self.step_index}: no command yet from robots {sorted(self.awaiting)}; '
                                    'republishing its poses', throttle_duration_sec=5.0)
             self._publish_state()
+
+    def _halt_silent(self) -> None:
+        """lockstep: the robots still awaited after ``lockstep_timeout_s`` are halted; the episode goes on."""
+        silent = sorted(self.awaiting)
+        self.halted |= self.awaiting
+        self.awaiting = set()
+        self.halted_pub.publish(Int32MultiArray(data=sorted(self.halted)))
+        if len(self.halted) == self.num_robots:
+            self.get_logger().error(f'tick {self.step_index}: no robot answered within {self.lockstep_timeout} s '
+                                    f'(silent: {silent}); ending the episode')
+            self.exit_code = 1
+            self._finish()
+            return
+        self.get_logger().error(f'tick {self.step_index}: robots {silent} sent no command within '
+                                f'{self.lockstep_timeout} s (lockstep_timeout_s); halted, the episode goes on without them')
+        self._advance(self.commands)
 
     def _realtime_step(self) -> None:
         if self.done or not self.graph_ready:
@@ -202,9 +246,18 @@ class SimNode(Node):
 
     def _finish(self) -> None:
         self.done = True
-        self.finished = self.exit_on_done
+        self.finished = self.exit_on_done or self.exit_code != 0
         self.awaiting = set()
         self.get_logger().info(f'episode done after {self.step_index} steps')
+        answered = np.maximum(self.cmd_count, 1)
+        mostly_zero = np.flatnonzero((self.cmd_count > 0) & (self.zero_commands > 0.5 * answered))
+        if mostly_zero.size:
+            shares = ', '.join(f'{i}: {self.zero_commands[i]}/{self.cmd_count[i]}' for i in mostly_zero)
+            self.get_logger().error(f'robots {mostly_zero.tolist()} answered mostly with zero velocity ({shares}): '
+                                    'blind, e-stopped or faulted (their logs say why; a robot node without '
+                                    'use_sim_time:=true sees the sim\'s poses as stale by years)')
+        if self.halted_ticks.any():
+            self.get_logger().error(f'halted for lack of commands (ticks per robot): {self.halted_ticks.tolist()}')
         self._write_outputs()
         self.timer.cancel()
 
@@ -215,7 +268,9 @@ class SimNode(Node):
         if self.stats_path:
             stats = {'mode': self.mode, 'steps': self.step_index, 'num_robots': self.num_robots,
                      'commands_received': self.cmd_count.tolist(), 'late_periods': self.late.tolist(),
-                     'periods_checked': max(self.step_index - 1, 0)}
+                     'periods_checked': max(self.step_index - 1, 0),
+                     'zero_commands': self.zero_commands.tolist(), 'halted_ticks': self.halted_ticks.tolist(),
+                     'halted_at_end': sorted(self.halted)}
             with open(self.stats_path, 'w') as f:
                 json.dump(stats, f)
 
