@@ -132,7 +132,7 @@ def test_crafted_frames_estop_and_late_joiner(artifacts, tmp_path):
         graph.spin_for(0.3)
         held_from = time.monotonic()
         graph.spin_for(1.0)
-        assert graph.moving_after(held_from, range(3)) == [], f'robots drove during the estop (first zero after {first_zero} s)'
+        assert graph.moving_after(held_from, range(3)) == [], f'robots drove during the estop ({first_zero} s)'
         assert max(first_zero) < 0.5, f'estop reached the robots after {first_zero} s'
 
         # A node that joins after the publisher is gone gets the held estop and never drives.

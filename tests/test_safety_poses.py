@@ -44,7 +44,8 @@ anything = st.floats(allow_nan=True, allow_infinity=True)
 extreme = st.sampled_from([0.0, -0.0, 1e39, -1e39, 3.5e38, 1e308, -1e308, 5e-324, math.inf, -math.inf, math.nan])
 coordinate = st.one_of(st.floats(-0.7, 0.7), extreme, anything)
 unit_quaternion = st.floats(-math.pi, math.pi).map(lambda yaw: (0.0, 0.0, math.sin(yaw / 2), math.cos(yaw / 2)))
-quaternion = st.one_of(unit_quaternion, st.just((0.0, 0.0, 0.0, 0.0)), st.tuples(coordinate, coordinate, coordinate, coordinate))
+quaternion = st.one_of(unit_quaternion, st.just((0.0, 0.0, 0.0, 0.0)),
+                       st.tuples(coordinate, coordinate, coordinate, coordinate))
 row = st.tuples(coordinate, coordinate, quaternion)
 stamp_offset = st.one_of(st.floats(-0.3, 0.3), st.sampled_from([100.0, -100.0, 1.8e9, -1.8e9, math.inf, math.nan]),
                          st.floats(-1e10, 1e10))

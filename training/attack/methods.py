@@ -453,7 +453,8 @@ class GMA(Method):
         return act
 
 
-METHODS: dict[str, type[Method]] = {m.name: m for m in (Method, AMI, Wu, Guo, GMA, AMIUntargeted, AMIBilateral, SocialInfluence)}
+METHODS: dict[str, type[Method]] = {
+    m.name: m for m in (Method, AMI, Wu, Guo, GMA, AMIUntargeted, AMIBilateral, SocialInfluence)}
 """Every attack method by its command-line name."""
 
 

@@ -44,7 +44,7 @@ from mcap_ros2.decoder import DecoderFactory
 from epuck_sim.robot import EPUCK2
 from epuck_sim.ros_common import decode_pose_array, poses_from_msg
 from epuck_sim.task import TaskConfig
-from epuck_sim.world import yaw_from_quaternions
+from epuck_sim.geometry import yaw_from_quaternions
 
 log = logging.getLogger(__name__)
 

@@ -28,7 +28,7 @@ from rclpy.node import Node
 from rclpy.time import Time
 
 from epuck_sim import ros_common as rc
-from epuck_sim.env import wrap_angle
+from epuck_sim.geometry import wrap_angle
 
 
 class MocapBridge(Node):

@@ -50,7 +50,7 @@ from tqdm import tqdm
 
 from ami_swarm.episode_reader import MOCAP_TOPIC, BagError, Episode, PoseTrack, read_episode
 from epuck_sim.task import lured_victims, mean_pairwise_distance
-from epuck_sim.world import WALL_THICKNESS_M
+from epuck_sim.geometry import WALL_THICKNESS_M
 
 APPLICATION_ID = 'ami_swarm'
 """Rerun application id; recordings of the same id share the layout below."""

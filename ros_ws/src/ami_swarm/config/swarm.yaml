@@ -24,6 +24,7 @@
     cmd_timeout_s: 0.5          # realtime: a robot whose commands stop this long is halted [s]
     realtime_substeps: 10       # realtime: ground truth at 10 x the control rate
     lockstep_resend_s: 1.0      # [s] wall
+    lockstep_timeout_s: 10.0    # [s] wall: a robot silent this long is halted, the episode goes on
     exit_on_done: true
     trajectory_path: ''
     stats_path: ''
@@ -44,12 +45,14 @@
   ros__parameters:
     policy: ''                  # empty: policies/victim
     pose_timeout_s: 0.5         # [s]
+    future_stamp_tolerance_s: 0.5  # [s] poses stamped further ahead are rejected
 
 /**/adversary:
   ros__parameters:
     method: ami                 # policies/adversary_<method> unless policy is set
     policy: ''
     pose_timeout_s: 0.5         # [s]
+    future_stamp_tolerance_s: 0.5  # [s] poses stamped further ahead are rejected
 
 /recorder:
   ros__parameters:

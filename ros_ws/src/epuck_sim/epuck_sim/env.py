@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from epuck_sim import task as rendezvous
+from epuck_sim.geometry import wrap_angle
 from epuck_sim.robot import EPUCK2, RobotSpec, command_wheel_speeds, wheel_to_body_velocity
 from epuck_sim.task import TaskConfig
 from epuck_sim.world import make_worlds
@@ -26,11 +27,6 @@ MAX_ABS_ACTION = 1e3
 would otherwise overflow); values between 1 and this are clipped as documented."""
 PLACEMENT_ATTEMPTS = 200
 """Full restarts of the rejection sampler before an arena is declared too small."""
-
-
-def wrap_angle(angle: np.ndarray) -> np.ndarray:
-    """Wrap angles [rad] to [-pi, pi)."""
-    return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
 def sample_start_poses(rng: np.random.Generator, config: TaskConfig, robot: RobotSpec = EPUCK2) -> np.ndarray:

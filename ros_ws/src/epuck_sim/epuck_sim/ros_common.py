@@ -19,13 +19,13 @@ an incompatible-QoS peer as an error instead of silently receiving nothing.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 import re
 import signal
 import struct
 import sys
 import time
 from collections.abc import Callable, Sequence
+from pathlib import Path
 
 import numpy as np
 import rclpy
@@ -40,7 +40,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profi
 from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 
-from epuck_sim.world import yaw_from_quaternions
+from epuck_sim.geometry import yaw_from_quaternions
 
 POSE_QOS = qos_profile_sensor_data
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)

@@ -17,18 +17,11 @@ from pathlib import Path
 import numpy as np
 import pybullet
 
+from epuck_sim.geometry import WALL_HEIGHT_M, WALL_THICKNESS_M, yaw_from_quaternions
 from epuck_sim.robot import EPUCK2, RobotSpec, motor_lag, wheel_to_body_velocity
 from epuck_sim.urdf import LEFT_WHEEL_JOINT, RIGHT_WHEEL_JOINT, epuck2_urdf
 
 BACKENDS = ('kinematic', 'dynamic')
-WALL_THICKNESS_M = 0.05
-WALL_HEIGHT_M = 0.2
-
-
-def yaw_from_quaternions(quaternions: np.ndarray) -> np.ndarray:
-    """Yaw [rad] of (x, y, z, w) quaternions, shape (..., 4) -> (...)."""
-    x, y, z, w = np.moveaxis(quaternions, -1, 0)
-    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
 class ArenaWorlds:
