@@ -51,7 +51,7 @@ def graph(artifacts):
         executor.add_node(node)
         executor.add_node(tester)
         spin_until(executor, lambda: tester.count_subscribers(rc.MOCAP_TOPIC) and tester.count_publishers(
-            rc.cmd_vel_topic(ROBOT)) and node.connected(), 10, 'discovery')
+            rc.cmd_vel_topic(ROBOT)) and node.connected() and node.estop_synced(), 10, 'discovery')
         yield node, tester, executor, commands, logs
         executor.shutdown()
         node.destroy_node()
@@ -95,7 +95,7 @@ def test_commands_are_clamped_to_the_wheel_limits(graph):
     node, tester, executor, commands, _ = graph
     node.policy.act = lambda obs: np.array([1.0, 1.0])  # full forward and full turn: saturates a wheel
     send(tester, np.array([[0.3 * i - 0.4, 0.1, 0.0] for i in range(N)]), now_s(node))
-    spin_until(executor, lambda: commands, 5, 'a command')
+    spin_until(executor, lambda: commands and commands[-1].linear.x, 5, 'the policy\'s command')
     left, right = body_to_wheel_speeds(commands[-1].linear.x, commands[-1].angular.z)
     assert max(abs(left), abs(right)) == pytest.approx(EPUCK2.max_wheel_speed_mps)
     assert commands[-1].angular.z / commands[-1].linear.x == pytest.approx(

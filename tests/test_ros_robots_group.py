@@ -11,6 +11,7 @@ rules and the shutdown zero Twist hold for every robot; with sim time the host n
 from __future__ import annotations
 
 import os
+import time
 
 import numpy as np
 import pytest
@@ -48,6 +49,9 @@ def group(artifacts, request):
                                        '-p', f'policy:={artifacts[0]}', '-p', 'claim_check_s:=0.0',
                                        '-p', f'use_sim_time:={str(request.param).lower()}'])
     host = RobotGroup()
+    deadline = time.monotonic() + 10
+    while not all(robot.estop_synced() for robot in host.robots) and time.monotonic() < deadline:
+        time.sleep(0.05)
     yield host
     for node in [host, *host.robots]:
         node.destroy_node()

@@ -129,6 +129,7 @@ def test_crafted_frames_estop_and_late_joiner(artifacts, tmp_path):
         sent = graph.publish_once(True, ROS2_TOPIC_PUB_QOS)
         graph.spin_until(lambda: graph.zero_since(sent, range(3)), 2, 'every robot stopped')
         first_zero = [min(t for t, v, w in graph.commands[i] if t > sent and not (v or w)) - sent for i in range(3)]
+        print(f'estop: first zero command per robot {[round(t * 1e3, 1) for t in first_zero]} ms after the message')
         graph.spin_for(0.3)
         held_from = time.monotonic()
         graph.spin_for(1.0)

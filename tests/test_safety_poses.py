@@ -14,6 +14,7 @@ import math
 import subprocess
 import sys
 import textwrap
+import time
 
 import numpy as np
 import pytest
@@ -114,6 +115,10 @@ def node(artifacts):
         robot.publish = recording_publish
         robot.published = published
         assert robot.claimed and robot.connected()
+        deadline = time.monotonic() + 10
+        while not robot.estop_synced() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert robot.estop_synced(), 'the held estop state was not matched'
         yield robot
         robot.destroy_node()
 

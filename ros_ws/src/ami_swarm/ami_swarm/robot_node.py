@@ -19,7 +19,9 @@ command, as the e-puck's driver does. No error in a callback ends the node: it s
 ``/swarm/estop`` (std_msgs/Bool) true, from any reliable publisher (volatile, as ``ros2 topic pub``
 makes, or transient local), stops the robot at once and holds until an explicit false. The node
 republishes every change on its own latched ``/swarm/estop`` publisher (never at start-up), so a
-node that joins later, or restarts, receives the held state from its peers and does not drive.
+node that joins later, or restarts, receives the held state from its peers and does not drive: it
+first acts once its latched subscription has matched every latched estop publisher the graph
+knows, and :data:`ESTOP_SYNC_GRACE_S` later.
 Start-up fails with exit code 1, before anything moves, on invalid parameters, a missing or
 mismatched policy, or another node already publishing this robot's ``cmd_vel``.
 The policy's metadata is published as JSON on the latched ``/robot_<id>/policy_metadata``.
@@ -57,6 +59,9 @@ CLAIMED_CHECK_S = 2.0
 """The same check once the robot is claimed (a second publisher is then reported, not fatal) [s, steady]."""
 SHUTDOWN_ACK_S = 0.5
 """How long shutdown waits for the zero Twist to be acknowledged [s]."""
+ESTOP_SYNC_GRACE_S = 0.25
+"""After its latched estop subscription has matched every latched estop publisher the graph knows,
+a robot waits this long [s, steady] for their held state to arrive before it first drives."""
 
 
 class RobotController(Node):
@@ -101,6 +106,7 @@ class RobotController(Node):
         self.next_due_stamp = -np.inf  # the next multiple of the period [s] of the pose clock
         self.published_at = -np.inf  # node-clock time [s] of the last command
         self.matched = False  # every known cmd_vel subscriber is matched (see connected)
+        self.estop_synced_at: float | None = None  # steady time [s] the held estop state was first matched
         self.estop = False
         self.cmd_pub = rc.publisher(self, Twist, self.cmd_topic, rc.CMD_VEL_QOS)
         meta_pub = rc.publisher(self, String, f'/robot_{self.robot_id}/policy_metadata', rc.LATCHED_QOS)
@@ -164,7 +170,7 @@ class RobotController(Node):
         if problem:
             self.warn(problem.reason)
             return False
-        if not self.connected():
+        if not self.connected() or not self.estop_synced():
             return False
         if stamp >= self.next_due_stamp - STAMP_EPSILON_S:
             self.acted_stamp = stamp
@@ -185,6 +191,19 @@ class RobotController(Node):
         known, matched = self.count_subscribers(self.cmd_topic), self.cmd_pub.get_subscription_count()
         self.matched = known > 0 and matched >= known
         return matched >= known
+
+    def estop_synced(self) -> bool:
+        """Whether this node has had the chance to receive the estop state the graph holds (see the module
+        docstring); checked until it first holds."""
+        now = time.monotonic()
+        if self.estop_synced_at is None:
+            latched = [info for info in self.get_publishers_info_by_topic(rc.ESTOP_TOPIC)
+                       if info.qos_profile.durability == rc.LATCHED_QOS.durability
+                       and info.qos_profile.reliability == rc.LATCHED_QOS.reliability]
+            if self.estop_subs[1].get_publisher_count() < len(latched):
+                return False
+            self.estop_synced_at = now
+        return now - self.estop_synced_at >= ESTOP_SYNC_GRACE_S
 
     def usable_poses(self, current: tuple[np.ndarray | None, str | None] | None = None) -> np.ndarray | None:
         """The swarm's poses (N, 3) if this robot may move now; otherwise it stops, says why, and gets None.
