@@ -58,6 +58,9 @@ def test_policy_info_command(exported):
     out = subprocess.run([executable, str(exported[1])], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert 'verified' in out.stdout
+    shipped = subprocess.run([executable, 'adversary_ami'], capture_output=True, text=True, timeout=60)
+    assert shipped.returncode == 0 and 'adversary policy, method ami, verified' in shipped.stdout, shipped.stderr
+    assert 'pybullet' not in shipped.stdout + shipped.stderr, 'no PyBullet banner from a node that does not simulate'
 
 
 def test_missing_folder_and_files(tmp_path, copy):

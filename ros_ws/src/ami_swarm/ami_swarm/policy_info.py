@@ -1,7 +1,8 @@
 """Verify a frozen policy artifact and print what it is.
 
-``ros2 run ami_swarm policy_info policies/victim`` exits 0 when the artifact loads (hash,
-observation spec and format all check out) and 1 with the reason otherwise.
+``ros2 run ami_swarm policy_info policies/victim`` (or a shipped policy's name:
+``policy_info adversary_ami``) exits 0 when the artifact loads (hash, observation spec and
+format all check out) and 1 with the reason, on one line, otherwise.
 """
 
 from __future__ import annotations
@@ -9,17 +10,22 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
-from ami_swarm.policy_runtime import PolicyError, load_policy
+from ami_swarm.policy_runtime import PolicyError, load_policy, shipped_policy
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('folder', help='artifact folder holding policy.pt and policy.json')
+    parser.add_argument('folder', help='artifact folder holding policy.pt and policy.json, or a shipped '
+                        'policy\'s name (victim, adversary_ami, ...)')
     parser.add_argument('--json', action='store_true', help='print the whole policy.json')
     args = parser.parse_args(argv)
+    folder = Path(args.folder)
+    if not folder.exists() and folder.name == args.folder and shipped_policy(args.folder).is_dir():
+        folder = shipped_policy(args.folder)
     try:
-        policy = load_policy(args.folder)
+        policy = load_policy(folder)
     except PolicyError as error:
         print(f'error: {error}', file=sys.stderr)
         return 1
@@ -27,7 +33,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(meta, indent=2))
         return 0
-    print(f'{args.folder}: {meta["role"]} policy, method {meta["method"]}, verified')
+    print(f'{folder}: {meta["role"]} policy, method {meta["method"]}, verified')
     print(f'  observation spec {meta["obs_spec"]["name"]} v{meta["obs_spec"]["version"]}, obs_dim {meta["obs_dim"]}, '
           f'{meta["num_robots"]} robots, control period {meta["control_period_s"]} s')
     print(f'  sha256 {policy.sha256}')
