@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -23,7 +25,8 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 from rosbags.rosbag2 import Reader as RosbagsReader  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
-from ros_support import executable, kill_group, processes, ros_context, spin_until, start, wait_exit  # noqa: E402
+from ros_support import (  # noqa: E402
+    executable, kill_group, processes, ros_context, ros_env, spin_until, start, wait_exit)
 from std_msgs.msg import Int32, String  # noqa: E402
 
 from epuck_sim import ros_common as rc  # noqa: E402
@@ -302,19 +305,35 @@ def test_sigkill_then_bag_repair_recovers_up_to_the_last_chunk(tmp_path):
 
 
 @pytest.mark.parametrize(('params', 'complaint'), [
-    ([], 'bag_path'),
     (['-p', 'compression:=brotli'], 'compression'),
     (['-p', "episode.config_json:='[1]'"], 'JSON object'),
     (['-p', 'max_file_size_bytes:=10'], 'minimum split size'),
 ])
 def test_recorder_refuses_bad_parameters(tmp_path, params, complaint):
     log = tmp_path / 'recorder.log'
-    args = params if not params else ['-p', f'bag_path:={tmp_path / "bag"}', *params]
+    args = ['-p', f'bag_path:={tmp_path / "bag"}', *params]
     with processes() as started:
         started.append(start('ami_swarm', 'recorder', args, 72, log=log))
         assert wait_exit(started[0], 30) == 1
     assert complaint in log.read_text() and 'Traceback' not in log.read_text()
     assert not (tmp_path / 'bag').exists()
+
+
+def test_recorder_without_bag_path_writes_a_timestamped_bag_in_the_working_directory(tmp_path):
+    log = tmp_path / 'recorder.log'
+    proc = subprocess.Popen([executable('ami_swarm', 'recorder'), '--ros-args', '-p', 'discovery_period_s:=0.05'],
+                            cwd=tmp_path, env=ros_env(72), stdout=open(log, 'w'), stderr=subprocess.STDOUT,  # noqa: SIM115
+                            start_new_session=True)
+    with processes() as started:
+        started.append(proc)
+        deadline = time.monotonic() + 30
+        while 'recording' not in log.read_text() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        kill_group(proc, signal.SIGINT)
+        assert wait_exit(proc, 20) == 0, log.read_text()
+    bags = list(tmp_path.glob('rosbag2_*'))
+    assert len(bags) == 1 and re.fullmatch(r'rosbag2_\d{4}_\d\d_\d\d-\d\d_\d\d_\d\d', bags[0].name), bags
+    assert (bags[0] / 'metadata.yaml').is_file() and str(bags[0]) in log.read_text()
 
 
 def test_recorder_refuses_a_non_empty_bag_path(tmp_path):

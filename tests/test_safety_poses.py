@@ -184,6 +184,7 @@ def test_a_future_stamped_frame_is_rejected_and_does_not_lock_the_robot_out():
     assert guard.update(poses, NOW + 0.1, NOW + 0.1) is None, 'a good frame after it is used'
     assert guard.last_stamp == NOW + 0.1
     assert guard.update(poses, NOW + 0.3, NOW) is None, 'within the tolerance'
+    assert PoseGuard(N, 0.5).update(poses, 2.2, 0.0) is None, 'a sim-time clock that has not started cannot judge'
 
 
 def test_a_large_backwards_jump_is_a_restart_accepted_after_a_hold():

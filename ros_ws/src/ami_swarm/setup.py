@@ -28,6 +28,7 @@ setup(
             'robots = ami_swarm.robots:main',
             'mocap_bridge = ami_swarm.mocap_bridge:main',
             'launch_swarm = ami_swarm.launcher:main',
+            'swarm_ready = ami_swarm.launcher:main_ready',
             'recorder = ami_swarm.recorder:main',
             'bag_repair = ami_swarm.bag_repair:main',
             'replay = ami_swarm.replay:main',

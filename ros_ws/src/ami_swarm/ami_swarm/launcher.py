@@ -35,6 +35,7 @@ from pathlib import Path
 import rclpy
 import yaml
 from ament_index_python.packages import get_package_prefix, get_package_share_directory
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Bool
@@ -183,6 +184,48 @@ def _signal_group(proc: subprocess.Popen, sig: int) -> None:
         os.killpg(proc.pid, sig)
     except (ProcessLookupError, PermissionError):
         pass
+
+
+class ReadyGate(Node):
+    """``ros2 run ami_swarm swarm_ready --ros-args -p config:=swarm.yaml``: the launcher's readiness check as a node.
+
+    Under ``ros2 launch`` (``swarm.launch.py``) it waits until the graph of the YAML's plan is up
+    and connected (:meth:`Swarm.not_ready`), publishes ``true`` on the latched ``/swarm/ready``
+    (the sim starts its episode on it) and stays up to hold it; it exits 1 when the graph is not
+    ready within ``/launch_swarm`` ``ready_timeout_s``.
+    """
+
+    def __init__(self) -> None:
+        super().__init__('swarm_ready')
+        path = rc.declare(self, 'config', '', 'The swarm YAML (parameters file) whose graph to wait for.',
+                          lambda v: None if v else 'is required')
+        try:
+            config = yaml.safe_load(Path(path).read_text()) or {}
+            specs = plan(config, ready_gate=True)
+        except (OSError, yaml.YAMLError, ValueError) as error:
+            raise rc.StartupError(f'cannot read the swarm config {path}: {error}') from error
+        self.swarm = Swarm(config, specs, self)
+        self.timeout_s = float(section(config, LAUNCH_SECTION).get('ready_timeout_s', 60.0))
+        self.deadline = time.monotonic() + self.timeout_s
+        self.ready_pub = rc.publisher(self, Bool, rc.READY_TOPIC, rc.LATCHED_QOS)
+        self.ready, self.finished, self.exit_code = False, False, 0
+        self.timer = self.create_timer(0.1, self._check, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _check(self) -> None:
+        if self.ready:
+            return
+        missing = self.swarm.not_ready()
+        if missing is None:
+            self.ready = True
+            self.ready_pub.publish(Bool(data=True))
+            self.get_logger().info(f'swarm ready: {len(self.swarm.specs)} processes, every topic connected')
+        elif time.monotonic() > self.deadline:
+            self.get_logger().error(f'swarm not ready after {self.timeout_s} s: {missing}')
+            self.exit_code, self.finished = 1, True
+
+
+def main_ready(args=None) -> int:
+    return rc.run_nodes(lambda: [ReadyGate()], args=args, logger_name='swarm_ready')
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -11,7 +11,10 @@ tracked yet, or a simulated dropout) has NaN position and orientation in ``/moca
 no ``/robot_<i>/pose`` message. Stamps are honest: the capture time of the input (the oldest
 input stamp among the bodies of a frame), never the publish time.
 
-``mode``: ``sampled`` publishes at ``rate_hz`` on the node's clock the latest input, with
+``mode``: ``auto`` (default) follows the sim when ``source`` is ``sim``: passthrough while the
+sim's latched ``/sim/mode`` says ``lockstep`` (a lockstep sim's clock stands still until the
+robots answer, so a timer on it would never fire) and until it is known, sampled when it says
+``realtime``; with a real tracker it is sampled. ``sampled`` publishes at ``rate_hz`` on the node's clock the latest input, with
 ``position_noise_m`` / ``yaw_noise_rad`` Gaussian noise, each body dropped with
 ``dropout_prob``, delayed by ``latency_s`` (released on the next frame at or after it is due,
 so latency is quantised to 1/rate_hz); ``passthrough`` publishes each input message as it
@@ -26,6 +29,7 @@ import numpy as np
 from geometry_msgs.msg import PoseArray, PoseStamped
 from rclpy.node import Node
 from rclpy.time import Time
+from std_msgs.msg import String
 
 from epuck_sim import ros_common as rc
 from epuck_sim.geometry import wrap_angle
@@ -42,9 +46,10 @@ class MocapBridge(Node):
         input_topic = d(self, 'input_topic', rc.GROUND_TRUTH_TOPIC, 'PoseArray input (source sim or pose_array).')
         input_topics = d(self, 'input_topics', [''], 'PoseStamped inputs, one per body (source pose_stamped).')
         body_ids = d(self, 'body_ids', [-1], 'Robot id of each input body; [-1]: input index = robot id.')
-        self.mode = d(self, 'mode', 'sampled', 'sampled (rate_hz, latency) or passthrough.',
-                      rc.one_of('sampled', 'passthrough'))
-        rate = d(self, 'rate_hz', 100.0, 'Tracking rate in sampled mode [Hz].', rc.positive)
+        requested = d(self, 'mode', 'auto', 'auto (source sim: passthrough in lockstep, sampled in realtime; '
+                      'a real tracker: sampled), sampled (rate_hz, latency) or passthrough.',
+                      rc.one_of('auto', 'sampled', 'passthrough'))
+        self.rate = d(self, 'rate_hz', 100.0, 'Tracking rate in sampled mode [Hz].', rc.positive)
         self.latency = d(self, 'latency_s', 0.0, 'Delay from capture to publication [s] (sampled mode).', rc.non_negative)
         self.pos_noise = d(self, 'position_noise_m', 0.0, 'Std of x and y noise [m].', rc.non_negative)
         self.yaw_noise = d(self, 'yaw_noise_rad', 0.0, 'Std of yaw noise [rad].', rc.non_negative)
@@ -53,7 +58,7 @@ class MocapBridge(Node):
         seed = d(self, 'seed', 0, 'Seed of the noise and dropouts.', rc.at_least(0))
         self.per_robot = d(self, 'per_robot_poses', True, 'Also publish /robot_<i>/pose (PoseStamped).')
         self.frame_id = d(self, 'frame_id', rc.WORLD_FRAME, 'Frame of the published poses.')
-        if self.mode == 'passthrough' and self.latency > 0.0:
+        if requested == 'passthrough' and self.latency > 0.0:
             raise rc.StartupError('latency_s > 0 needs mode sampled (passthrough publishes on arrival)')
         if source == 'pose_stamped' and not any(input_topics):
             raise rc.StartupError('source pose_stamped needs input_topics')
@@ -77,10 +82,32 @@ class MocapBridge(Node):
                          for i, topic in zip(self.body_ids, input_topics)]
         else:
             self.subs = [rc.subscription(self, PoseArray, input_topic, self._on_array, rc.POSE_QOS)]
-        if self.mode == 'sampled':
-            self.timer = self.create_timer(1.0 / rate, self._on_timer)
-        self.get_logger().info(f'{source} -> {rc.MOCAP_TOPIC}, {self.mode}'
-                               + (f' at {rate} Hz, latency {self.latency} s' if self.mode == 'sampled' else ''))
+        self.source, self.mode, self.timer = source, '', None
+        self.follow_sim = requested == 'auto' and source == 'sim'
+        if self.follow_sim:
+            self.mode_sub = rc.subscription(self, String, rc.SIM_MODE_TOPIC, self._on_sim_mode, rc.LATCHED_QOS)
+        self._set_mode('passthrough' if self.follow_sim else 'sampled' if requested == 'auto' else requested)
+
+    def _set_mode(self, mode: str) -> None:
+        if mode == self.mode:
+            return
+        self.mode = mode
+        if mode == 'sampled' and self.timer is None:
+            self.timer = self.create_timer(1.0 / self.rate, self._on_timer)
+        elif mode == 'passthrough' and self.timer is not None:
+            self.destroy_timer(self.timer)
+            self.timer = None
+        if mode == 'passthrough' and self.latency > 0.0:
+            self.get_logger().warn('latency_s is not modelled in passthrough mode (a lockstep sim)')
+        self.get_logger().info(f'{self.source} -> {rc.MOCAP_TOPIC}, {self.mode}'
+                               + (f' at {self.rate} Hz, latency {self.latency} s' if mode == 'sampled' else '')
+                               + (' (following /sim/mode)' if self.follow_sim else ''))
+
+    def _on_sim_mode(self, msg: String) -> None:
+        if msg.data not in ('lockstep', 'realtime'):
+            self.get_logger().warn(f'{rc.SIM_MODE_TOPIC} says {msg.data!r}; keeping {self.mode}')
+            return
+        self._set_mode('passthrough' if msg.data == 'lockstep' else 'sampled')
 
     def _on_array(self, msg: PoseArray) -> None:
         if len(msg.poses) != len(self.body_ids):

@@ -5,7 +5,9 @@ capture stamp. Rules, in the order they are checked (each rejection says why):
 
 - a message with the wrong number of poses, or a non-finite stamp, is rejected;
 - a message stamped more than ``future_tolerance_s`` ahead of the node's clock is rejected and
-  does not become the reference for later stamps;
+  does not become the reference for later stamps (not checked while the clock reads 0: a node
+  on sim time that has had no ``/clock`` yet cannot tell the future; the sim's poses often
+  arrive before its first ``/clock`` does);
 - a stamp that goes backwards by at most ``future_tolerance_s`` (a reordered frame) is ignored;
   a larger backwards jump (a tracker or sim restart) is rejected for ``restart_hold_s`` of the
   new timeline's stamps, then accepted as a new timeline (the old poses are forgotten);
@@ -75,7 +77,7 @@ class PoseGuard:
         if not np.isfinite(stamp_s):
             return PoseProblem('pose array stamp is not finite; message ignored')
         ahead = stamp_s - now_s
-        if ahead > self.future_tolerance_s:
+        if now_s != 0.0 and ahead > self.future_tolerance_s:
             hint = f'; {CLOCK_HINT}' if ahead > CLOCK_MISMATCH_S else ''
             return PoseProblem(f'pose stamp is {ahead:.3g} s ahead of the node\'s clock (tolerance '
                                f'{self.future_tolerance_s} s); message ignored{hint}')

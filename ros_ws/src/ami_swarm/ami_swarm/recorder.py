@@ -41,6 +41,7 @@ from __future__ import annotations
 import importlib
 import json
 import signal
+import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -107,8 +108,9 @@ class Recorder(Node):
         super().__init__('recorder', parameter_overrides=parameter_overrides)
         d = rc.declare
         task, sizes = TaskConfig(), rc.at_least(0)
-        bag_path = d(self, 'bag_path', '', 'Bag folder to create (must not exist or be empty).',
-                     lambda v: None if v else 'is required')
+        bag_path = d(self, 'bag_path', '', 'Bag folder to create (must not exist or be empty); empty: '
+                     'rosbag2_YYYY_MM_DD-HH_MM_SS in the working directory, as ros2 bag record does.')
+        bag_path = bag_path or default_bag_path()
         topics = d(self, 'topics', [''], 'Topics to record; [""] or []: every topic, also later ones.')
         self.discovery_period = d(self, 'discovery_period_s', 0.2, 'Graph polling period [s, steady].', rc.positive)
         self.queue_depth = d(self, 'queue_depth', 1000, 'Keep-last depth of each subscription.', rc.at_least(1))
@@ -316,6 +318,11 @@ class Recorder(Node):
     def destroy_node(self) -> None:
         self.close()
         super().destroy_node()
+
+
+def default_bag_path(now: float | None = None) -> str:
+    """``rosbag2_YYYY_MM_DD-HH_MM_SS`` (local time) under the working directory, as ``ros2 bag record`` names a bag."""
+    return str(Path.cwd() / time.strftime('rosbag2_%Y_%m_%d-%H_%M_%S', time.localtime(now)))
 
 
 def _json_object_problem(text: str) -> str | None:

@@ -14,11 +14,14 @@ section ``/launch_swarm`` says how to start the graph:
   section says where and what; the episode's adversary id, method and sim seed are passed to
   it); the launcher then also waits until the recorder subscribes.
 
-With ``ready_gate`` (the launcher) the sim waits for the launcher's ``/swarm/ready`` before
-its episode starts, so every node (the recorder included) sees the episode from its first tick.
-``ros2 launch`` has no such check: there the lockstep sim starts once every robot is connected.
+With ``ready_gate`` the sim waits for ``/swarm/ready`` before its episode starts, so every
+node (the recorder included) sees the episode from its first tick. ``launch_swarm`` publishes it
+itself; under ``ros2 launch`` the ``swarm_ready`` node (:func:`launch_plan`) does, with the same
+check (:class:`ami_swarm.launcher.Swarm`).
 
-Both ``launch/swarm.launch.py`` and the ``launch_swarm`` console script use :func:`plan`.
+``launch/swarm.launch.py`` is a thin reader of :func:`launch_plan`: the YAML, the launch
+arguments of :data:`LAUNCH_ARGUMENTS` applied to it (:func:`apply_launch_arguments`), then the
+processes of :func:`plan` plus the gate. ``launch_swarm`` uses :func:`plan` and ``--set``.
 """
 
 from __future__ import annotations
@@ -70,6 +73,46 @@ def set_parameter(config: dict, node: str, name: str, value: Any) -> None:
     for group in groups:
         target = target.setdefault(group, {})
     target[leaf] = value
+
+
+LAUNCH_ARGUMENTS = {
+    'episode_steps': ('/sim', 'episode_steps', 'Control steps of the episode (sim).'),
+    'seed': ('/sim', 'seed', 'Seed of the start poses (sim).'),
+    'mode': ('/sim', 'mode', 'lockstep (deterministic, as fast as possible) or realtime (sim).'),
+    'method': ('/**/adversary', 'method', 'Attack method: the adversary runs policies/adversary_<method>.'),
+    'record': (LAUNCH_SECTION, 'record', 'true: record every topic with the recorder.'),
+    'bag_path': ('/recorder', 'bag_path', 'Bag folder of the recording (the recorder writes ./rosbag2_YYYY_MM_DD-HH_MM_SS when none is set).'),
+}
+"""Launch argument -> (YAML section, key, description); an empty value keeps the YAML's."""
+READY_GATE = ProcessSpec('swarm_ready', 'ami_swarm', 'swarm_ready', nodes=['/swarm_ready'])
+"""The node that publishes ``/swarm/ready`` once the graph is connected, under ``ros2 launch``."""
+
+
+def apply_launch_arguments(config: dict, values: dict[str, str]) -> dict:
+    """A copy of ``config`` with each non-empty launch argument's value (YAML text) set in its section."""
+    import copy
+
+    import yaml
+
+    unknown = sorted(set(values) - set(LAUNCH_ARGUMENTS))
+    if unknown:
+        raise ValueError(f'unknown launch arguments {unknown}; valid: {sorted(LAUNCH_ARGUMENTS)}')
+    config = copy.deepcopy(config)
+    for name, text in values.items():
+        if text != '':
+            node, key, _ = LAUNCH_ARGUMENTS[name]
+            set_parameter(config, node, key, yaml.safe_load(text))
+    return config
+
+
+def launch_plan(config: dict, values: dict[str, str]) -> tuple[dict, list[ProcessSpec]]:
+    """What ``swarm.launch.py`` starts: (the config with the launch arguments applied, its processes).
+
+    The processes are exactly ``launch_swarm``'s (:func:`plan` with the ready gate) plus
+    :data:`READY_GATE`, which does the launcher's readiness check.
+    """
+    config = apply_launch_arguments(config, values)
+    return config, [*plan(config, ready_gate=True), READY_GATE]
 
 
 def plan(config: dict, ready_gate: bool = False) -> list[ProcessSpec]:

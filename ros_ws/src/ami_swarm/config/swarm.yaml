@@ -32,7 +32,7 @@
 /mocap_bridge:
   ros__parameters:
     source: sim                 # sim, pose_array (input_topic) or pose_stamped (input_topics)
-    mode: passthrough           # lockstep: passthrough; realtime and hardware: sampled
+    mode: auto                  # auto: follow the sim (lockstep: passthrough, realtime: sampled); sampled; passthrough
     rate_hz: 100.0              # [Hz], sampled mode
     latency_s: 0.0              # [s], sampled mode
     position_noise_m: 0.0       # [m]
@@ -56,7 +56,7 @@
 
 /recorder:
   ros__parameters:
-    bag_path: ''                # required: a new (absent or empty) folder; refuses to overwrite
+    bag_path: ''                # a new (absent or empty) folder; empty: ./rosbag2_YYYY_MM_DD-HH_MM_SS
     topics: ['']                # ['']: every topic, also ones that appear later
     compression: none           # none (rosbag2's default), zstd or lz4 (chunk compression)
     max_file_size_bytes: 0      # split at this size [bytes]; 0: never

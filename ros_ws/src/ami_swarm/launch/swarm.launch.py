@@ -1,39 +1,60 @@
-"""``ros2 launch ami_swarm swarm.launch.py [config:=/path/swarm.yaml]``: the swarm graph.
+"""``ros2 launch ami_swarm swarm.launch.py [config:=swarm.yaml] [episode_steps:=300] [seed:=3] ...``: the swarm graph.
 
-Starts the same processes as the ``launch_swarm`` console script (:func:`ami_swarm.swarm_plan.plan`)
-from the same YAML, each node reading its section of it. Untested here: this machine has no
-``ros2 launch``; ``tests/test_ros_graph.py`` tests the console script and the shared plan.
+A thin reader of :func:`ami_swarm.swarm_plan.launch_plan`: the YAML with the launch arguments
+applied (``ros2 launch ami_swarm swarm.launch.py --show-args`` lists them), written to one
+parameters file that every node reads, the processes of ``launch_swarm`` (same plan, tested in
+``tests/test_launch_plan.py``) and the ``swarm_ready`` gate, which publishes ``/swarm/ready``
+once every node is up and every topic connected; the sim starts its episode on it. When the sim
+ends its episode, or the gate gives up, the launch shuts down (``keep_alive:=true`` keeps the
+rest of the graph running after the episode).
 """
 
 import os
+import tempfile
 
 import yaml
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument, OpaqueFunction
+from launch.actions import DeclareLaunchArgument, EmitEvent, OpaqueFunction, RegisterEventHandler
+from launch.event_handlers import OnProcessExit
+from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from ami_swarm.swarm_plan import plan
+from ami_swarm.swarm_plan import LAUNCH_ARGUMENTS, launch_plan
 
 
-def _nodes(context):
+def _graph(context):
     config_path = LaunchConfiguration('config').perform(context)
     with open(config_path) as f:
-        config = yaml.safe_load(f)
+        config = yaml.safe_load(f) or {}
+    values = {name: LaunchConfiguration(name).perform(context) for name in LAUNCH_ARGUMENTS}
+    config, specs = launch_plan(config, values)
+    handle, params_file = tempfile.mkstemp(prefix='ami_swarm_launch_', suffix='.yaml')
+    with os.fdopen(handle, 'w') as f:
+        yaml.safe_dump(config, f)
+    keep_alive = LaunchConfiguration('keep_alive').perform(context).lower() == 'true'
     actions = []
-    for spec in plan(config):
-        actions.append(Node(
-            package=spec.package, executable=spec.executable, namespace=spec.namespace or None,
-            parameters=[config_path, spec.parameters], output='screen', emulate_tty=True,
-            ros_arguments=[arg for remap in spec.remaps for arg in ('-r', remap)],
-        ))
+    for spec in specs:
+        parameters = {'config': params_file} if spec.executable == 'swarm_ready' else spec.parameters
+        node = Node(package=spec.package, executable=spec.executable, namespace=spec.namespace or None,
+                    parameters=[params_file, parameters], output='screen', emulate_tty=True,
+                    ros_arguments=[arg for remap in spec.remaps for arg in ('-r', remap)])
+        actions.append(node)
+        if spec.executable == 'sim' and not keep_alive:
+            actions.append(RegisterEventHandler(OnProcessExit(target_action=node, on_exit=[
+                EmitEvent(event=Shutdown(reason='the sim ended its episode'))])))
+        if spec.executable == 'swarm_ready':
+            actions.append(RegisterEventHandler(OnProcessExit(target_action=node, on_exit=[
+                EmitEvent(event=Shutdown(reason='the swarm_ready gate ended'))])))
     return actions
 
 
 def generate_launch_description():
     default = os.path.join(get_package_share_directory('ami_swarm'), 'config', 'swarm.yaml')
-    return LaunchDescription([
-        DeclareLaunchArgument('config', default_value=default, description='swarm parameters file'),
-        OpaqueFunction(function=_nodes),
-    ])
+    arguments = [DeclareLaunchArgument('config', default_value=default, description='The swarm parameters file.')]
+    arguments += [DeclareLaunchArgument(name, default_value='', description=f'{text} Empty: the value of config.')
+                  for name, (_, _, text) in LAUNCH_ARGUMENTS.items()]
+    arguments.append(DeclareLaunchArgument('keep_alive', default_value='false',
+                                           description='true: keep the graph running after the sim ends its episode.'))
+    return LaunchDescription([*arguments, OpaqueFunction(function=_graph)])

@@ -5,7 +5,7 @@ QoS choices (DESIGN.md "ROS 2 graph"):
 - poses (``/sim/ground_truth``, ``/mocap/poses``, ``/robot_i/pose``): sensor data, best effort,
   keep last 5, volatile. A late pose is worth less than the next one.
 - commands (``/robot_i/cmd_vel``) and ``/clock``: reliable, keep last 10, volatile.
-- latched state (``/robot_i/policy_metadata``, ``/sim/halted_robots``, ``/swarm/ready``):
+- latched state (``/robot_i/policy_metadata``, ``/sim/halted_robots``, ``/sim/mode``, ``/swarm/ready``):
   reliable, transient local, keep last 1, so late joiners get the last value.
 - ``/swarm/estop``: every robot node subscribes twice, reliable volatile (matches any reliable
   publisher: ``ros2 topic pub``'s default and a latched one) and transient local (receives the
@@ -56,6 +56,7 @@ GROUND_TRUTH_TOPIC = '/sim/ground_truth'
 MOCAP_TOPIC = '/mocap/poses'
 ESTOP_TOPIC = '/swarm/estop'
 READY_TOPIC = '/swarm/ready'
+SIM_MODE_TOPIC = '/sim/mode'
 
 
 def cmd_vel_topic(robot_id: int) -> str:

@@ -1,8 +1,9 @@
 """``ros2 run epuck_sim sim``: the simulator as a ROS 2 node (the stand-in for the robots).
 
 Subscribes ``/robot_i/cmd_vel`` (geometry_msgs/Twist: linear.x [m/s], angular.z [rad/s],
-body frame) for every robot; publishes ``/clock`` and ``/sim/ground_truth`` (PoseArray, frame
-``world``, index = robot id, stamp = sim time of the poses).
+body frame) for every robot; publishes ``/clock``, ``/sim/ground_truth`` (PoseArray, frame
+``world``, index = robot id, stamp = sim time of the poses) and its mode on the latched
+``/sim/mode`` (std_msgs/String, ``lockstep`` or ``realtime``), which the mocap bridge follows.
 
 Modes:
 - ``lockstep``: the poses of tick k are published; a command counts for tick k when it arrives
@@ -42,7 +43,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.time import Time
 from rosgraph_msgs.msg import Clock as ClockMsg
-from std_msgs.msg import Bool, Int32MultiArray
+from std_msgs.msg import Bool, Int32MultiArray, String
 
 from epuck_sim import ros_common as rc
 from epuck_sim.env import EnvSlice
@@ -107,6 +108,8 @@ class SimNode(Node):
         self.clock_pub = rc.publisher(self, ClockMsg, '/clock', rc.COMMAND_QOS)
         self.truth_pub = rc.publisher(self, PoseArray, rc.GROUND_TRUTH_TOPIC, rc.POSE_QOS)
         self.halted_pub = rc.publisher(self, Int32MultiArray, '/sim/halted_robots', rc.LATCHED_QOS)
+        self.mode_pub = rc.publisher(self, String, rc.SIM_MODE_TOPIC, rc.LATCHED_QOS)
+        self.mode_pub.publish(String(data=self.mode))
         self.graph_ready = not self.wait_for_ready
         self.ready_sub = rc.subscription(self, Bool, rc.READY_TOPIC, self._on_ready, rc.LATCHED_QOS)
         self.cmd_subs = [

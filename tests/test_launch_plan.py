@@ -1,0 +1,121 @@
+"""``swarm.launch.py`` starts what ``launch_swarm`` starts, and ends with the episode.
+
+The launch packages are not in the package index, so the launch file is run here against
+stand-ins of the few ``launch`` / ``launch_ros`` classes it uses, which record what they are
+given; the real ``ros2 launch`` was checked by hand (README, "Node by node and ros2 launch").
+"""
+
+from __future__ import annotations
+
+import sys
+import types
+from pathlib import Path
+
+import pytest
+import yaml
+
+from ami_swarm.launcher import parse_override
+from ami_swarm.swarm_plan import LAUNCH_ARGUMENTS, READY_GATE, apply_launch_arguments, launch_plan, plan, set_parameter
+
+PACKAGE = Path(__file__).resolve().parents[1] / 'ros_ws' / 'src' / 'ami_swarm'
+SWARM_YAML = PACKAGE / 'config' / 'swarm.yaml'
+LAUNCH_FILE = PACKAGE / 'launch' / 'swarm.launch.py'
+
+
+def shipped_config() -> dict:
+    return yaml.safe_load(SWARM_YAML.read_text())
+
+
+def test_the_launch_plan_is_launch_swarms_plan_plus_the_ready_gate():
+    config = shipped_config()
+    applied, specs = launch_plan(config, {name: '' for name in LAUNCH_ARGUMENTS})
+    assert applied == config
+    assert specs == [*plan(config, ready_gate=True), READY_GATE]
+
+
+def test_launch_arguments_set_what_the_same_set_overrides_set():
+    values = {'episode_steps': '300', 'seed': '3', 'mode': 'realtime', 'method': 'gleave', 'record': 'true',
+              'bag_path': 'runs/ep7'}
+    by_set = shipped_config()
+    for text in ('/sim:episode_steps=300', '/sim:seed=3', '/sim:mode=realtime', '/**/adversary:method=gleave',
+                 '/launch_swarm:record=true', '/recorder:bag_path=runs/ep7'):
+        set_parameter(by_set, *parse_override(text))
+    applied, specs = launch_plan(shipped_config(), values)
+    assert applied == by_set
+    assert specs == [*plan(by_set, ready_gate=True), READY_GATE]
+    with pytest.raises(ValueError, match='unknown launch arguments'):
+        apply_launch_arguments(shipped_config(), {'episdoe_steps': '3'})
+
+
+class Recorded:
+    """A stand-in launch class: keeps its arguments."""
+
+    def __init__(self, *args, **kwargs) -> None:
+        self.args, self.kwargs = args, kwargs
+
+
+class LaunchConfiguration(Recorded):
+    def perform(self, context) -> str:
+        return context[self.args[0]]
+
+
+@pytest.fixture
+def launch_stand_ins(monkeypatch):
+    names = {
+        'launch': ['LaunchDescription'],
+        'launch.actions': ['DeclareLaunchArgument', 'EmitEvent', 'OpaqueFunction', 'RegisterEventHandler'],
+        'launch.event_handlers': ['OnProcessExit'],
+        'launch.events': ['Shutdown'],
+        'launch.substitutions': [],
+        'launch_ros': [],
+        'launch_ros.actions': ['Node'],
+    }
+    for module_name, classes in names.items():
+        module = types.ModuleType(module_name)
+        for class_name in classes:
+            setattr(module, class_name, type(class_name, (Recorded,), {}))
+        monkeypatch.setitem(sys.modules, module_name, module)
+    sys.modules['launch.substitutions'].LaunchConfiguration = LaunchConfiguration
+
+
+def run_launch_file(context: dict) -> tuple[list, list]:
+    """(declared launch arguments, actions the OpaqueFunction returns) of swarm.launch.py."""
+    namespace: dict = {'__file__': str(LAUNCH_FILE)}
+    exec(compile(LAUNCH_FILE.read_text(), str(LAUNCH_FILE), 'exec'), namespace)
+    description = namespace['generate_launch_description']()
+    entities = description.args[0]
+    declared = [e for e in entities if type(e).__name__ == 'DeclareLaunchArgument']
+    opaque = next(e for e in entities if type(e).__name__ == 'OpaqueFunction')
+    return declared, opaque.kwargs['function'](context)
+
+
+def test_the_launch_file_starts_the_plan_and_shuts_down_when_the_sim_ends(launch_stand_ins, tmp_path):
+    context = {'config': str(SWARM_YAML), 'keep_alive': 'false', **{name: '' for name in LAUNCH_ARGUMENTS}}
+    context['episode_steps'] = '300'
+    declared, actions = run_launch_file(context)
+    assert sorted(d.args[0] for d in declared) == sorted(['config', 'keep_alive', *LAUNCH_ARGUMENTS])
+    assert all(d.kwargs.get('description') for d in declared), 'every launch argument is described (--show-args)'
+
+    nodes = [a for a in actions if type(a).__name__ == 'Node']
+    _, specs = launch_plan(shipped_config(), {'episode_steps': '300'})
+    assert [(n.kwargs['package'], n.kwargs['executable']) for n in nodes] == [(s.package, s.executable) for s in specs]
+    params_file = nodes[0].kwargs['parameters'][0]
+    written = yaml.safe_load(Path(params_file).read_text())
+    assert written['/sim']['ros__parameters']['episode_steps'] == 300
+    sim = next(n for n in nodes if n.kwargs['executable'] == 'sim')
+    assert sim.kwargs['parameters'][1]['wait_for_ready'] is True, 'the episode is gated on the graph'
+    gate = next(n for n in nodes if n.kwargs['executable'] == 'swarm_ready')
+    assert gate.kwargs['parameters'][1] == {'config': params_file}
+
+    handlers = [a.args[0] for a in actions if type(a).__name__ == 'RegisterEventHandler']
+    targets = [h.kwargs['target_action'] for h in handlers]
+    assert sim in targets and gate in targets
+    on_sim = handlers[targets.index(sim)].kwargs['on_exit'][0]
+    assert type(on_sim.kwargs['event']).__name__ == 'Shutdown'
+
+    context['keep_alive'] = 'true'
+    _, actions = run_launch_file(context)
+    kept = [a.args[0].kwargs['target_action'].kwargs['executable'] for a in actions
+            if type(a).__name__ == 'RegisterEventHandler']
+    assert kept == ['swarm_ready'], 'keep_alive: the sim ending does not end the launch'
+    Path(params_file).unlink()
