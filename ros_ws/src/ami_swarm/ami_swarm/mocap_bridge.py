@@ -14,7 +14,8 @@ input stamp among the bodies of a frame), never the publish time.
 ``mode``: ``auto`` (default) follows the sim when ``source`` is ``sim``: passthrough while the
 sim's latched ``/sim/mode`` says ``lockstep`` (a lockstep sim's clock stands still until the
 robots answer, so a timer on it would never fire) and until it is known, sampled when it says
-``realtime``; with a real tracker it is sampled. ``sampled`` publishes at ``rate_hz`` on the node's clock the latest input, with
+``realtime``; with a real tracker it is sampled. ``sampled`` publishes at ``rate_hz`` on the
+node's clock the latest input, with
 ``position_noise_m`` / ``yaw_noise_rad`` Gaussian noise, each body dropped with
 ``dropout_prob``, delayed by ``latency_s`` (released on the next frame at or after it is due,
 so latency is quantised to 1/rate_hz); ``passthrough`` publishes each input message as it

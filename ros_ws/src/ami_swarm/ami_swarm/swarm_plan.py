@@ -81,7 +81,8 @@ LAUNCH_ARGUMENTS = {
     'mode': ('/sim', 'mode', 'lockstep (deterministic, as fast as possible) or realtime (sim).'),
     'method': ('/**/adversary', 'method', 'Attack method: the adversary runs policies/adversary_<method>.'),
     'record': (LAUNCH_SECTION, 'record', 'true: record every topic with the recorder.'),
-    'bag_path': ('/recorder', 'bag_path', 'Bag folder of the recording (the recorder writes ./rosbag2_YYYY_MM_DD-HH_MM_SS when none is set).'),
+    'bag_path': ('/recorder', 'bag_path',
+                 'Bag folder of the recording (none set: the recorder writes ./rosbag2_YYYY_MM_DD-HH_MM_SS).'),
 }
 """Launch argument -> (YAML section, key, description); an empty value keeps the YAML's."""
 READY_GATE = ProcessSpec('swarm_ready', 'ami_swarm', 'swarm_ready', nodes=['/swarm_ready'])
