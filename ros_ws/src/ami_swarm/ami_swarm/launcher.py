@@ -42,7 +42,8 @@ from std_msgs.msg import Bool
 
 from rcl_interfaces.srv import ListParameters
 
-from ami_swarm.swarm_plan import LAUNCH_KEYS, LAUNCH_SECTION, ProcessSpec, plan, section, section_matches, set_parameter
+from ami_swarm.swarm_plan import (
+    LAUNCH_KEYS, LAUNCH_SECTION, ProcessSpec, dump_parameters, plan, section, section_matches, set_parameter)
 from epuck_sim import ros_common as rc
 
 PR_SET_PDEATHSIG = 1
@@ -258,7 +259,7 @@ def main(argv: list[str] | None = None) -> int:
     code = 0
     with tempfile.TemporaryDirectory(prefix='launch_swarm_') as tmp:
         params_file = str(Path(tmp) / 'swarm.yaml')
-        Path(params_file).write_text(yaml.safe_dump(config))
+        Path(params_file).write_text(dump_parameters(config))
         try:
             swarm.start(params_file)
             ready, deadline = False, time.monotonic() + ready_timeout

@@ -31,6 +31,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 LAUNCH_SECTION = '/launch_swarm'
+WILDCARD_SECTIONS = ('/**', '**')
+"""Sections of a parameters file that apply to every node."""
 LAUNCH_KEYS = ('adversary_id', 'victims_per_process', 'simulator', 'ready_timeout_s', 'record')
 """The keys of the ``/launch_swarm`` section (see the module docstring)."""
 
@@ -114,6 +116,16 @@ def launch_plan(config: dict, values: dict[str, str]) -> tuple[dict, list[Proces
     """
     config = apply_launch_arguments(config, values)
     return config, [*plan(config, ready_gate=True), READY_GATE]
+
+
+def dump_parameters(config: dict) -> str:
+    """``config`` as a parameters file with the shared ``/**`` section last, as in ``swarm.yaml``:
+    a ``-p`` after ``--params-file`` then overrides any value of the file (see README)."""
+    import yaml
+
+    ordered = {key: value for key, value in config.items() if key not in WILDCARD_SECTIONS}
+    ordered.update({key: config[key] for key in WILDCARD_SECTIONS if key in config})
+    return yaml.safe_dump(ordered, sort_keys=False)
 
 
 def plan(config: dict, ready_gate: bool = False) -> list[ProcessSpec]:

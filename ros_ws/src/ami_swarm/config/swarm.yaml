@@ -1,13 +1,9 @@
 # The swarm graph: an ordinary ROS 2 parameters file. Every node reads its own section and
 # the shared /** section; /launch_swarm says how to start the graph (ami_swarm.swarm_plan).
+# The /** section comes last: rcl then lets a plain -p after --params-file override any value
+# of this file (a -p updates the /** table in place, and the last table a node matches wins).
 #   ros2 launch ami_swarm swarm.launch.py              (a full ROS 2 install)
 #   ros2 run ami_swarm launch_swarm --config swarm.yaml (this repository's launcher)
-/**:
-  ros__parameters:
-    num_robots: 10
-    use_sim_time: true          # false on hardware
-    control_period_s: 0.1       # [s]; must match the policies
-
 /launch_swarm:
   ros__parameters:
     adversary_id: 0             # robot driven by the adversary; -1: victims only
@@ -67,3 +63,9 @@
       method: ''                # empty: from the adversary's policy_metadata
       seed: -1                  # the sim's seed, recorded only; -1: not given
       config_json: ''           # JSON object, recorded only
+
+/**:
+  ros__parameters:
+    num_robots: 10
+    use_sim_time: true          # false on hardware
+    control_period_s: 0.1       # [s]; must match the policies

@@ -21,7 +21,7 @@ from launch.events import Shutdown
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
-from ami_swarm.swarm_plan import LAUNCH_ARGUMENTS, launch_plan
+from ami_swarm.swarm_plan import LAUNCH_ARGUMENTS, dump_parameters, launch_plan
 
 
 def _graph(context):
@@ -32,7 +32,7 @@ def _graph(context):
     config, specs = launch_plan(config, values)
     handle, params_file = tempfile.mkstemp(prefix='ami_swarm_launch_', suffix='.yaml')
     with os.fdopen(handle, 'w') as f:
-        yaml.safe_dump(config, f)
+        f.write(dump_parameters(config))
     keep_alive = LaunchConfiguration('keep_alive').perform(context).lower() == 'true'
     actions = []
     for spec in specs:
