@@ -107,7 +107,7 @@ class Graph:
 
 def test_crafted_frames_estop_and_late_joiner(artifacts, tmp_path):
     victim, adversary = artifacts
-    common = ['-p', f'num_robots:={N}', '-p', 'claim_check_s:=0.2']
+    common = ['-p', f'num_robots:={N}']  # the default claim window (1 s), as a user gets it
     logs = {name: tmp_path / f'{name}.log' for name in ('adversary', 'robots', 'late')}
     with ros_context(DOMAIN), processes() as started:
         graph = Graph()

@@ -20,8 +20,9 @@ command, as the e-puck's driver does. No error in a callback ends the node: it s
 makes, or transient local), stops the robot at once and holds until an explicit false. The node
 republishes every change on its own latched ``/swarm/estop`` publisher (never at start-up), so a
 node that joins later, or restarts, receives the held state from its peers and does not drive: it
-first acts once its latched subscription has matched every latched estop publisher the graph
-knows, and :data:`ESTOP_SYNC_GRACE_S` later.
+first acts once the graph has looked settled for :data:`ESTOP_SYNC_GRACE_S` (every robot node it
+knows has its latched estop publisher in the graph, each of them matched), inside the start-up
+claim window (``claim_check_s``) in which it publishes nothing anyway.
 Start-up fails with exit code 1, before anything moves, on invalid parameters, a missing or
 mismatched policy, or another node already publishing this robot's ``cmd_vel``.
 The policy's metadata is published as JSON on the latched ``/robot_<id>/policy_metadata``.
@@ -59,9 +60,9 @@ CLAIMED_CHECK_S = 2.0
 """The same check once the robot is claimed (a second publisher is then reported, not fatal) [s, steady]."""
 SHUTDOWN_ACK_S = 0.5
 """How long shutdown waits for the zero Twist to be acknowledged [s]."""
-ESTOP_SYNC_GRACE_S = 0.25
-"""After its latched estop subscription has matched every latched estop publisher the graph knows,
-a robot waits this long [s, steady] for their held state to arrive before it first drives."""
+ESTOP_SYNC_GRACE_S = 0.5
+"""How long [s, steady] the graph must look settled (see :meth:`RobotController.estop_synced`) before a
+robot first drives, so that the estop state its peers hold has reached it."""
 
 
 class RobotController(Node):
@@ -106,7 +107,9 @@ class RobotController(Node):
         self.next_due_stamp = -np.inf  # the next multiple of the period [s] of the pose clock
         self.published_at = -np.inf  # node-clock time [s] of the last command
         self.matched = False  # every known cmd_vel subscriber is matched (see connected)
-        self.estop_synced_at: float | None = None  # steady time [s] the held estop state was first matched
+        self._estop_synced = False  # see estop_synced
+        self._estop_graph: tuple | None = None  # (latched estop publishers, robot nodes) last seen
+        self._estop_settled_at: float | None = None  # steady time [s] since which that graph looked settled
         self.estop = False
         self.cmd_pub = rc.publisher(self, Twist, self.cmd_topic, rc.CMD_VEL_QOS)
         meta_pub = rc.publisher(self, String, f'/robot_{self.robot_id}/policy_metadata', rc.LATCHED_QOS)
@@ -193,17 +196,26 @@ class RobotController(Node):
         return matched >= known
 
     def estop_synced(self) -> bool:
-        """Whether this node has had the chance to receive the estop state the graph holds (see the module
-        docstring); checked until it first holds."""
+        """Whether this node has had the chance to receive the estop state its peers hold.
+
+        The graph must look settled for :data:`ESTOP_SYNC_GRACE_S`, without a change: every other robot
+        or adversary node known has a latched ``/swarm/estop`` publisher in the graph, and this node's
+        latched subscription has matched every latched one. Checked until it first holds.
+        """
+        if self._estop_synced:
+            return True
         now = time.monotonic()
-        if self.estop_synced_at is None:
-            latched = [info for info in self.get_publishers_info_by_topic(rc.ESTOP_TOPIC)
-                       if info.qos_profile.durability == rc.LATCHED_QOS.durability
-                       and info.qos_profile.reliability == rc.LATCHED_QOS.reliability]
-            if self.estop_subs[1].get_publisher_count() < len(latched):
-                return False
-            self.estop_synced_at = now
-        return now - self.estop_synced_at >= ESTOP_SYNC_GRACE_S
+        latched = sorted(f'{info.node_namespace.rstrip("/")}/{info.node_name}'
+                         for info in self.get_publishers_info_by_topic(rc.ESTOP_TOPIC)
+                         if info.qos_profile.durability == rc.LATCHED_QOS.durability)
+        peers = sorted(f'{ns.rstrip("/")}/{name}' for name, ns in self.get_node_names_and_namespaces()
+                       if name in ('robot', 'adversary'))
+        settled = self.estop_subs[1].get_publisher_count() >= len(latched) and set(peers) <= set(latched)
+        if not settled or (latched, peers) != self._estop_graph:
+            self._estop_graph, self._estop_settled_at = (latched, peers), (now if settled else None)
+            return False
+        self._estop_synced = now - self._estop_settled_at >= ESTOP_SYNC_GRACE_S
+        return self._estop_synced
 
     def usable_poses(self, current: tuple[np.ndarray | None, str | None] | None = None) -> np.ndarray | None:
         """The swarm's poses (N, 3) if this robot may move now; otherwise it stops, says why, and gets None.
