@@ -34,6 +34,7 @@ from ami_swarm.policy_runtime import Policy, load_policy
 from ami_swarm.pose_guard import PoseGuard
 from ami_swarm.robot_node import SHUTDOWN_ACK_S, RobotController
 from epuck_sim import ros_common as rc
+from epuck_sim.robot import action_to_body_velocity, clamp_body_velocity
 from epuck_sim.task import observe
 
 
@@ -126,8 +127,17 @@ class RobotGroup(Node):
         actions = np.full((len(batch), 2), np.nan)
         if finite.any():
             actions[finite] = first.policy.act(observations[finite])
-        for (robot, _), observation, action in zip(batch, observations, actions, strict=True):
-            robot.apply(observation, action)
+        usable = np.all(np.isfinite(actions), axis=1)
+        commands = np.zeros((len(batch), 2))
+        if usable.any():
+            commands[usable] = np.stack(clamp_body_velocity(*action_to_body_velocity(actions[usable])), axis=-1)
+        for (robot, _), observation, action, ok, (v, w) in zip(batch, observations, actions, usable,
+                                                              commands.tolist(), strict=True):
+            if ok:
+                robot.last_observation = observation
+                robot.publish(v, w)
+            else:
+                robot.apply(observation, action)  # stops the robot and says why
 
     def on_shutdown(self) -> None:
         """Every robot publishes its zero Twist first, then all wait together (at most 0.5 s) for the acks."""
