@@ -5,7 +5,8 @@
 
 ``--victims`` and each ``--compare`` entry is a policy folder, ``scripted`` (the centroid
 controller) or ``random`` (uniform actions). With ``--adversary FOLDER`` robot 0 runs that
-policy instead. The swarm has *gathered* when every victim is within ``GATHER_RADIUS_M`` of
+policy instead, or a scripted reference attack: ``--adversary flee`` (``lure``, ``orbit``;
+:mod:`epuck_sim.scripted_attacks`). The swarm has *gathered* when every victim is within ``GATHER_RADIUS_M`` of
 the victims' centroid. The episode loop and the metrics live in :mod:`epuck_sim.evaluation`.
 """
 
@@ -22,13 +23,16 @@ import numpy as np
 from ami_swarm.policy_runtime import PolicyError, load_policy
 from epuck_sim.evaluation import GATHER_RADIUS_M, Controller, mean_ci, run_episodes, summarise
 from epuck_sim.scripted import centroid_actions
+from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS, ScriptedAttack
 from epuck_sim.task import TaskConfig
 
 __all__ = ['GATHER_RADIUS_M', 'Controller', 'make_controller', 'mean_ci', 'run_episodes', 'summarise', 'format_table']
 
 
 def make_controller(name: str, config: TaskConfig, seed: int = 0) -> Controller:
-    """A controller from a policy folder, ``scripted`` or ``random``."""
+    """A controller from a policy folder, ``scripted``, ``random`` or a scripted attack (:data:`SCRIPTED_ATTACKS`)."""
+    if name in SCRIPTED_ATTACKS:
+        return ScriptedAttack(name, config)
     if name == 'scripted':
         return lambda obs: centroid_actions(obs, config)
     if name == 'random':

@@ -24,7 +24,8 @@ import torch
 
 from epuck_sim.policy_format import METADATA_FILE, WEIGHTS_FILE, metadata_problem, sha256_file
 from epuck_sim.robot import EPUCK2
-from epuck_sim.task import OBS_SPEC_NAME, OBS_SPEC_VERSION, observation_dim
+from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS, ScriptedAttack
+from epuck_sim.task import OBS_SPEC_NAME, OBS_SPEC_VERSION, TaskConfig, observation_dim
 
 
 class PolicyError(ValueError):
@@ -65,6 +66,32 @@ class Policy:
         with torch.no_grad():
             actions = self.module(torch.from_numpy(obs.reshape(-1, self.obs_dim))).numpy()
         return np.clip(actions, -1.0, 1.0).reshape(*obs.shape[:-1], actions.shape[-1]).astype(np.float64)
+
+
+class ScriptedPolicy:
+    """A scripted reference attack (:mod:`epuck_sim.scripted_attacks`) behind :class:`Policy`'s interface,
+    for the adversary node: no artifact, the same observation and the same checks on it."""
+
+    def __init__(self, method: str, num_robots: int, control_period_s: float) -> None:
+        if method not in SCRIPTED_ATTACKS:
+            raise PolicyError(f'{method!r} is not a scripted attack ({list(SCRIPTED_ATTACKS)})')
+        task = TaskConfig(num_robots=num_robots, adversary_id=0, control_period_s=control_period_s)
+        self.attack = ScriptedAttack(method, task)
+        self.folder = Path(f'scripted:{method}')
+        self.metadata = {'role': 'adversary', 'method': method, 'obs_dim': task.obs_dim, 'num_robots': num_robots,
+                         'control_period_s': control_period_s, 'policy_sha256': '', 'scripted': True,
+                         'task_config': {**task.to_dict(), 'adversary_id': None}}
+
+    obs_dim, role, method, sha256 = Policy.obs_dim, Policy.role, Policy.method, Policy.sha256
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Actions (..., 2) in [-1, 1] for observations (..., obs_dim); ``lure`` keeps its phase between calls."""
+        obs = np.asarray(obs, dtype=np.float64)
+        if obs.shape[-1:] != (self.obs_dim,):
+            raise ValueError(f'observations must end in dimension {self.obs_dim}, got shape {obs.shape}')
+        if not np.all(np.isfinite(obs)):
+            raise ValueError('observations must be finite')
+        return np.clip(self.attack(obs), -1.0, 1.0)
 
 
 def shipped_policy(name: str) -> Path:

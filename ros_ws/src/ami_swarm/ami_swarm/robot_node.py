@@ -46,10 +46,11 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from std_msgs.msg import Bool, String
 
-from ami_swarm.policy_runtime import load_policy, shipped_policy
+from ami_swarm.policy_runtime import ScriptedPolicy, load_policy, shipped_policy
 from ami_swarm.pose_guard import FUTURE_TOLERANCE_S, PoseGuard, PoseProblem
 from epuck_sim import ros_common as rc
 from epuck_sim.robot import action_to_body_velocity, clamp_body_velocity
+from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
 from epuck_sim.task import TaskConfig, observe
 
 STAMP_EPSILON_S = 5e-4
@@ -80,10 +81,13 @@ class RobotController(Node):
         self.robot_id = d(self, 'robot_id', 1 if role == 'victim' else 0, 'Id of the robot this node drives.',
                           lambda v: None if 0 <= v < self.num_robots else f'must be in 0..{self.num_robots - 1}')
         policy = d(self, 'policy', '', 'Policy artifact folder; empty: the shipped one.')
+        scripted = None
         if role == 'adversary':
-            method = d(self, 'method', 'ami', 'Attack method; selects policies/adversary_<method>.',
+            method = d(self, 'method', 'ami', 'Attack method; selects policies/adversary_<method>, or a scripted '
+                       f'attack ({", ".join(SCRIPTED_ATTACKS)}) that needs no artifact.',
                        lambda v: None if re.fullmatch(r'[a-z0-9_]+', v) else 'must match [a-z0-9_]+')
             folder = Path(policy) if policy else shipped_policy(f'adversary_{method}')
+            scripted = method if method in SCRIPTED_ATTACKS and not policy else None
         else:
             folder = Path(policy) if policy else shipped_policy('victim')
         self.period = d(self, 'control_period_s', 0.1, 'Control period [s]; must match the policy.', rc.positive)
@@ -95,7 +99,11 @@ class RobotController(Node):
                        'this cmd_vel makes the node exit.', rc.non_negative)
 
         self.poses_topic = poses_topic
-        self.policy = load(folder, num_robots=self.num_robots, role=role, control_period_s=self.period)
+        if scripted:
+            self.policy = ScriptedPolicy(scripted, self.num_robots, self.period)
+            folder = self.policy.folder
+        else:
+            self.policy = load(folder, num_robots=self.num_robots, role=role, control_period_s=self.period)
         self.task = TaskConfig.from_kwargs(**self.policy.metadata['task_config'])
         self.cmd_topic = rc.cmd_vel_topic(self.robot_id)
 
