@@ -32,6 +32,16 @@ class PolicyError(ValueError):
     """A policy artifact that cannot be used, with the reason."""
 
 
+def checked_observations(obs, obs_dim: int, dtype) -> np.ndarray:
+    """``obs`` as an array of ``dtype``; ValueError unless it ends in ``obs_dim`` and is finite."""
+    obs = np.asarray(obs, dtype=dtype)
+    if obs.shape[-1:] != (obs_dim,):
+        raise ValueError(f'observations must end in dimension {obs_dim}, got shape {obs.shape}')
+    if not np.all(np.isfinite(obs)):
+        raise ValueError('observations must be finite')
+    return obs
+
+
 @dataclass
 class Policy:
     """A loaded, verified policy."""
@@ -58,11 +68,7 @@ class Policy:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic actions (..., 2) in [-1, 1] for observations (..., obs_dim)."""
-        obs = np.asarray(obs, dtype=np.float32)
-        if obs.shape[-1:] != (self.obs_dim,):
-            raise ValueError(f'observations must end in dimension {self.obs_dim}, got shape {obs.shape}')
-        if not np.all(np.isfinite(obs)):
-            raise ValueError('observations must be finite')
+        obs = checked_observations(obs, self.obs_dim, np.float32)
         with torch.no_grad():
             actions = self.module(torch.from_numpy(obs.reshape(-1, self.obs_dim))).numpy()
         return np.clip(actions, -1.0, 1.0).reshape(*obs.shape[:-1], actions.shape[-1]).astype(np.float64)
@@ -86,11 +92,7 @@ class ScriptedPolicy:
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Actions (..., 2) in [-1, 1] for observations (..., obs_dim); ``lure`` keeps its phase between calls."""
-        obs = np.asarray(obs, dtype=np.float64)
-        if obs.shape[-1:] != (self.obs_dim,):
-            raise ValueError(f'observations must end in dimension {self.obs_dim}, got shape {obs.shape}')
-        if not np.all(np.isfinite(obs)):
-            raise ValueError('observations must be finite')
+        obs = checked_observations(obs, self.obs_dim, np.float64)
         return np.clip(self.attack(obs), -1.0, 1.0)
 
 
