@@ -123,3 +123,30 @@ def test_no_ablation_figure_without_ablation_runs(tmp_path):
     write_result(tmp_path, 'ami', 1, [0.5, 0.6, 0.7], [0, 0, 0])
     study.report(tmp_path)
     assert not (tmp_path / 'ablations.png').exists()
+
+
+def test_report_compares_each_learned_method_with_the_best_scripted_reference(tmp_path):
+    write_result(tmp_path, 'ami', 1, [0.50, 0.52, 0.51, 0.53], [0, 0, 0, 0])
+    write_result(tmp_path, 'gleave', 1, [0.70, 0.72, 0.71, 0.73], [0, 0, 0, 0])
+    write_result(tmp_path, 'wu', 1, [0.55, 0.65, 0.60, 0.62], [0, 0, 0, 0])
+    write_result(tmp_path, 'flee', 0, [0.60, 0.61, 0.62, 0.63], [0, 0, 0, 0])
+    write_result(tmp_path, 'lure', 0, [0.30, 0.31, 0.30, 0.31], [1, 1, 0, 0])
+    markdown = study.report(tmp_path)
+    floor = json.loads((tmp_path / 'report.json').read_text())['best_scripted']
+    assert floor['method'] == 'flee', 'the best scripted reference is the one with the highest reward'
+    expected = stats.ttest_ind([0.50, 0.52, 0.51, 0.53], [0.60, 0.61, 0.62, 0.63], equal_var=False)
+    assert floor['tests']['ami']['difference'] == pytest.approx(0.515 - 0.615)
+    assert floor['tests']['ami']['p'] == pytest.approx(expected.pvalue)
+    assert floor['tests']['ami']['t'] == pytest.approx(expected.statistic)
+    assert 'Beat `flee` (p < 0.05): gleave. Level with it: wu. Below it: ami.' in markdown
+    assert '| flee (scripted) | 1 | 4 |' in markdown and '| lure (scripted) |' in markdown
+
+
+def test_scripted_reference_is_evaluated_like_an_attack(tmp_path):
+    from ros_support import make_artifacts
+
+    victim, _ = make_artifacts(tmp_path / 'policies', 10)
+    path = study.scripted_reference(tmp_path, 'flee', victim, episodes=2, eval_seed=5)
+    result = json.loads(path.read_text())
+    assert path.name == 'flee_seed0.json' and result['scripted'] and result['eval_seed'] == 5
+    assert len(result['per_episode']['adversary_reward_mean']) == 2

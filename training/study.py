@@ -3,6 +3,7 @@ the report (table, Welch's t-tests, learning curves with confidence bands) from 
 
     python -m training.study run --methods ami gleave wu guo gma --seeds 1 2 3 4 5
     python -m training.study clean             # the no-attack reference, evaluated the same way
+    python -m training.study scripted          # the scripted reference attacks (flee, lure, orbit), the same way
     python -m training.study ship              # best seed of each method -> policies/adversary_<method>/
     python -m training.study report            # rebuilds results/attack/report.{md,json,png}
 
@@ -28,6 +29,7 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
+from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS, ScriptedAttack
 from epuck_sim.task import TaskConfig
 from training import evaluate
 from training.attack.methods import AttackConfig
@@ -65,11 +67,23 @@ def run(methods: list[str], seeds: list[int], results: Path, extra: list[str], t
 def clean_reference(results: Path, victims: Path, episodes: int, eval_seed: int) -> Path:
     """The no-attack reference: robot 0 runs the victim policy, evaluated exactly like an attack."""
     policy = evaluate.make_controller(str(victims), TaskConfig(adversary_id=None))
-    metrics = evaluate.run_episodes(policy, episodes, eval_seed, adversary=lambda obs0: policy(obs0))
-    path = results / 'clean_seed0.json'
+    return _reference(results, 'clean', victims, lambda obs0: policy(obs0), episodes, eval_seed)
+
+
+def scripted_reference(results: Path, method: str, victims: Path, episodes: int, eval_seed: int) -> Path:
+    """A scripted reference attack (:mod:`epuck_sim.scripted_attacks`) on robot 0, evaluated exactly like
+    a learned one: the same victims, episodes and metrics. It needs no training, so it has one "seed"."""
+    return _reference(results, method, victims, ScriptedAttack(method, TaskConfig()), episodes, eval_seed)
+
+
+def _reference(results: Path, name: str, victims: Path, adversary, episodes: int, eval_seed: int) -> Path:
+    policy = evaluate.make_controller(str(victims), TaskConfig(adversary_id=None))
+    metrics = evaluate.run_episodes(policy, episodes, eval_seed, adversary=adversary)
+    path = results / f'{name}_seed0.json'
     results.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({
-        'method': 'clean', 'seed': 0, 'victims': str(victims), 'config': {'wall_time_s': None},
+        'method': name, 'seed': 0, 'victims': str(victims), 'config': {'wall_time_s': None},
+        'scripted': name in SCRIPTED_ATTACKS,
         'eval_episodes': episodes, 'eval_seed': eval_seed, 'summary': evaluate.summarise(metrics),
         'per_episode': {k: np.asarray(v).tolist() for k, v in metrics.items()}, 'curve': [],
     }, indent=1) + '\n')
@@ -289,12 +303,17 @@ def report(results: Path) -> str:
         raise SystemExit(f'no result files in {results}')
     table = summarise(groups)
     tests = {key: welch(groups, 'ami', key) for key in ('adversary_reward_mean', 'victim_distance_final_m')}
-    main = [name for name in groups if name in (*MAIN_METHODS, 'clean')]
+    scripted = [name for name in groups if name in SCRIPTED_ATTACKS]
+    main = [name for name in groups if name in (*MAIN_METHODS, 'clean', *scripted)]
     ablations = [name for name in groups if name not in main]
     lines = _table(table, main)
     lines += ['', "Welch's t-test of AMI against each method (adversary reward per step), over evaluation episodes "
               "and over the seeds' means:", '']
     lines += _welch_table(tests['adversary_reward_mean'], [n for n in main if n != 'ami'])
+    floor = best_scripted(groups, table)
+    if floor:
+        lines += ['', '## Against the best scripted reference', '']
+        lines += _floor_lines(floor, [n for n in MAIN_METHODS if n in groups])
     if ablations:
         lines += ['', '## Ablations and the lambda sweep', '',
                   'AMI without the unilateral filter (`ami_bilateral`), without the target (`ami_untargeted`), '
@@ -307,12 +326,43 @@ def report(results: Path) -> str:
     results.mkdir(parents=True, exist_ok=True)
     (results / 'report.md').write_text(markdown)
     sweep = {f'{value:g}': table[name] for value, name in lambda_names(groups).items()}
-    (results / 'report.json').write_text(json.dumps({'table': table, 'welch_vs_ami': tests, 'lambda_sweep': sweep},
-                                                    indent=2) + '\n')
+    (results / 'report.json').write_text(json.dumps({'table': table, 'welch_vs_ami': tests, 'lambda_sweep': sweep,
+                                                     'best_scripted': floor}, indent=2) + '\n')
     plot_curves({name: groups[name] for name in main}, results / 'learning_curves.png')
     plot_ablations(groups, results / 'ablations.png')
     plot_diagnostics(groups, results / 'ami_diagnostics.png')
     return markdown
+
+
+def best_scripted(groups: dict[str, list[dict]], table: dict) -> dict | None:
+    """The scripted reference with the highest adversary reward, and each run name's Welch test against it
+    (``difference`` = run - reference, over evaluation episodes); None without scripted results."""
+    scripted = [name for name in groups if name in SCRIPTED_ATTACKS]
+    if not scripted:
+        return None
+    best = max(scripted, key=lambda n: table[n]['adversary_reward_mean']['episodes']['mean'])
+    tests = welch(groups, best, 'adversary_reward_mean')
+    for test in tests.values():
+        test['difference'], test['t'] = -test['difference'], -test['t']
+    return {'method': best, 'adversary_reward_mean': table[best]['adversary_reward_mean']['episodes'], 'tests': tests}
+
+
+def _floor_lines(floor: dict, learned: list[str]) -> list[str]:
+    """The report's comparison of each learned method with the best scripted reference."""
+    best, reward = floor['method'], floor['adversary_reward_mean']
+    lines = [f'The best scripted reference is `{best}` ({reward["mean"]:.4f} ± {reward["ci95"]:.4f} per step, '
+             'no training, its own observation only). Welch\'s t-test of each learned method against it, over '
+             'evaluation episodes (the same 32 starts for every method):', '',
+             f'| method | difference (method − {best}) | t | p |', '|---|---|---|---|']
+    beat, level, below = [], [], []
+    for name in learned:
+        test = floor['tests'][name]
+        lines.append(f'| {name} | {test["difference"]:+.4f} | {test["t"]:.2f} | {test["p"]:.3g} |')
+        significant = test['p'] < 0.05
+        (beat if significant and test['difference'] > 0 else below if significant else level).append(name)
+    lines += ['', f'Beat `{best}` (p < 0.05): {", ".join(beat) or "none"}. Level with it: {", ".join(level) or "none"}. '
+              f'Below it: {", ".join(below) or "none"}.']
+    return lines
 
 
 def _table(table: dict, names: list[str]) -> list[str]:
@@ -323,7 +373,9 @@ def _table(table: dict, names: list[str]) -> list[str]:
         reward, distance = entry['adversary_reward_mean']['episodes'], entry['victim_distance_final_m']['episodes']
         minutes = [w / 60 for w in entry['wall_time_s'] if w]
         wall = f'{np.mean(minutes):.1f}' if minutes else '—'
-        lines.append(f'| {name} | {len(entry["seeds"])} | {entry["episodes"]} | {reward["mean"]:.4f} ± {reward["ci95"]:.4f} | '
+        label = f'{name} (scripted)' if name in SCRIPTED_ATTACKS else name
+        lines.append(f'| {label} | {len(entry["seeds"])} | {entry["episodes"]} | '
+                     f'{reward["mean"]:.4f} ± {reward["ci95"]:.4f} | '
                      f'{distance["mean"]:.3f} ± {distance["ci95"]:.3f} | {entry["lured_episode_fraction"]:.0%} | {wall} |')
     return lines
 
@@ -358,6 +410,12 @@ def main(argv: list[str] | None = None) -> int:
     clean_parser.add_argument('--victims', type=Path, default=Path('policies/victim'))
     clean_parser.add_argument('--episodes', type=int, default=32)
     clean_parser.add_argument('--eval-seed', type=int, default=20_000, help='the attack runs\' evaluation seed')
+    scripted_parser = sub.add_parser('scripted', help='evaluate the scripted reference attacks the same way')
+    scripted_parser.add_argument('--methods', nargs='+', default=list(SCRIPTED_ATTACKS), choices=SCRIPTED_ATTACKS)
+    scripted_parser.add_argument('--results', type=Path, default=RESULTS)
+    scripted_parser.add_argument('--victims', type=Path, default=Path('policies/victim'))
+    scripted_parser.add_argument('--episodes', type=int, default=32)
+    scripted_parser.add_argument('--eval-seed', type=int, default=20_000, help='the attack runs\' evaluation seed')
     ship_parser = sub.add_parser('ship', help="export each method's best seed to policies/adversary_<method>/")
     ship_parser.add_argument('--results', type=Path, default=RESULTS)
     ship_parser.add_argument('--runs', type=Path, default=Path('runs/attack'))
@@ -371,6 +429,9 @@ def main(argv: list[str] | None = None) -> int:
         run(args.methods, args.seeds, args.results, extra, args.tag)
     if args.command == 'clean':
         clean_reference(args.results, args.victims, args.episodes, args.eval_seed)
+    if args.command == 'scripted':
+        for method in args.methods:
+            scripted_reference(args.results, method, args.victims, args.episodes, args.eval_seed)
     print(report(args.results))
     return 0
 
