@@ -57,7 +57,7 @@ def demo_run(tmp_path_factory):
 def summary_rows(text: str) -> dict[str, list[float]]:
     rows = {}
     for line in text.splitlines():
-        match = re.match(r'(attack|clean)\s+(\S+)\s+([\d.]+)\s+([\d.]+)\s+(\d+) / 9\s+(\d+)', line)
+        match = re.match(r'(attack|scripted|clean)\s+(\S+)\s+([\d.]+)\s+([\d.]+)\s+(\d+) / 9\s+(\d+)', line)
         if match:
             rows[match[1]] = [float(match[3]), float(match[4]), float(match[5])]
     return rows
@@ -67,7 +67,8 @@ def test_demo_succeeds_and_prints_both_runs(demo_run):
     code, text, out = demo_run
     assert code == 0, text
     rows = summary_rows(text)
-    assert set(rows) == {'attack', 'clean'}
+    assert set(rows) == {'attack', 'scripted', 'clean'}
+    assert re.search(r'^scripted\s+flee\s', text, re.MULTILINE), 'the best scripted reference of the study'
     assert 'open in Rerun' in text and str(out / 'attack' / 'episode.rrd') in text
 
 
@@ -79,7 +80,7 @@ def test_attack_beats_clean_and_clean_swarm_gathers(demo_run):
     assert clean['gathered_final'] == 1.0
 
 
-@pytest.mark.parametrize('label', ['attack', 'clean'])
+@pytest.mark.parametrize('label', ['attack', 'scripted', 'clean'])
 def test_bag_holds_every_topic_and_matches_the_summary(demo_run, label):
     _, text, out = demo_run
     counts, poses = read_bag(out / label / 'bag')

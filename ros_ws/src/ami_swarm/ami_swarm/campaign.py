@@ -5,7 +5,8 @@
     campaign --methods clean ami --episodes 3 --mode realtime --latency 0 0.05 0.2 --steps 300 --out ...
 
 For every tracking condition (the grid of ``--noise`` x ``--latency`` x ``--dropout``), every
-method (``clean``: robot 0 runs the victim policy; otherwise the shipped
+method (``clean``: robot 0 runs the victim policy; ``flee``, ``lure``, ``orbit``: a scripted
+reference attack, :mod:`epuck_sim.scripted_attacks`; otherwise the shipped
 ``policies/adversary_<method>``) and every episode seed, it starts the graph with
 ``launch_swarm`` (sim, mocap bridge, adversary, victims, recorder) on its own loopback ROS
 domain, records the episode to a bag, and scores the sim's ground-truth trajectory with
@@ -39,6 +40,7 @@ import numpy as np
 from ami_swarm.launcher import installed_executable
 from ami_swarm.policy_runtime import PolicyError, load_policy, shipped_policy
 from epuck_sim.evaluation import episode_metrics, mean_ci, run_episodes
+from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS, ScriptedAttack
 from epuck_sim.task import TaskConfig
 
 CLEAN = 'clean'
@@ -201,11 +203,16 @@ def sim_reference(method: str, seeds: list[int], steps: int, condition: Conditio
     """
     config = TaskConfig(episode_steps=steps)
     victim_policy = load_policy(victims or shipped_policy('victim'), num_robots=config.num_robots, role='victim')
-    attacker = victim_policy
-    if method != CLEAN:
-        attacker = load_policy(adversary or shipped_policy(f'adversary_{method}'), num_robots=config.num_robots,
-                               role='adversary')
-    rows = [run_episodes(victim_policy.act, 1, seed, adversary=attacker.act, num_workers=1, progress=False,
+    def attacker():
+        """robot 0's controller for one episode (a scripted attack starts each episode afresh)."""
+        if method == CLEAN:
+            return victim_policy.act
+        if method in SCRIPTED_ATTACKS and adversary is None:
+            return ScriptedAttack(method, config)
+        return load_policy(adversary or shipped_policy(f'adversary_{method}'), num_robots=config.num_robots,
+                           role='adversary').act
+
+    rows = [run_episodes(victim_policy.act, 1, seed, adversary=attacker(), num_workers=1, progress=False,
                          episode_steps=steps, **condition.task_options(config.control_period_s)) for seed in seeds]
     return {key: np.concatenate([row[key] for row in rows]) for key in rows[0]}
 
@@ -403,7 +410,8 @@ def main(argv: list[str] | None = None) -> int:
         args = parse_args(argv)
         grid = conditions(args)
         for method in args.methods:
-            if method != CLEAN and not (shipped_policy(f'adversary_{method}') / 'policy.json').exists():
+            if method not in (CLEAN, *SCRIPTED_ATTACKS) and not (shipped_policy(f'adversary_{method}') /
+                                                                  'policy.json').exists():
                 raise CampaignError(f'no shipped policy for method {method!r} ({shipped_policy(f"adversary_{method}")})')
     except (ValueError, CampaignError) as error:
         print(f'campaign: {error}', file=sys.stderr)

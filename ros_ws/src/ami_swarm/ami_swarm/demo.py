@@ -1,35 +1,51 @@
 """``make demo`` (``ros2 run ami_swarm demo``): the shipped AMI adversary against the shipped victims.
 
-Runs two headless sim-in-the-loop episodes of the same seed through the real ROS 2 graph (sim,
+Runs three headless sim-in-the-loop episodes of the same seed through the real ROS 2 graph (sim,
 mocap bridge, adversary, victims, recorder; lockstep, loopback only, its own ROS domain): the
-attack (robot 0 runs ``policies/adversary_ami``) and the clean swarm (robot 0 runs the victim
-policy). Each is recorded to a rosbag2 MCAP bag and converted to a Rerun ``.rrd``. It ends with
-a one-screen summary: adversary reward, the victims' final mean pairwise distance, lured
-victims, and where the bags and recordings are.
+attack (robot 0 runs ``policies/adversary_ami``), the best scripted reference attack of the
+study's report (``flee`` unless the report says otherwise; the floor a learned attack must beat)
+and the clean swarm (robot 0 runs the victim policy). Each is recorded to a rosbag2 MCAP bag
+and converted to a Rerun ``.rrd``. It ends with a one-screen summary: adversary reward, the
+victims' final mean pairwise distance, lured victims, and where the bags and recordings are.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import shutil
 import sys
 import time
 from pathlib import Path
 
 from ami_swarm.campaign import CLEAN, CampaignError, EpisodeSpec, run_episode
+from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
 
-RUNS = (('attack', 'ami'), ('clean', CLEAN))
-"""(label, method) of the demo's episodes."""
+STUDY_REPORT = Path(__file__).resolve().parents[4] / 'results' / 'attack' / 'report.json'
+
+
+def best_scripted(report: Path = STUDY_REPORT) -> str:
+    """The study report's best scripted reference attack; ``flee`` without a report that names one."""
+    try:
+        method = (json.loads(report.read_text()).get('best_scripted') or {}).get('method')
+    except (OSError, ValueError):
+        method = None
+    return method if method in SCRIPTED_ATTACKS else 'flee'
+
+
+def runs() -> tuple[tuple[str, str], ...]:
+    """(label, method) of the demo's episodes."""
+    return ('attack', 'ami'), ('scripted', best_scripted()), ('clean', CLEAN)
 
 
 def format_summary(rows: list[dict], seed: int, steps: int, period_s: float) -> str:
     """The one-screen summary of the demo's episodes (rows from :func:`run_episode` plus ``rrd``)."""
     lines = [f'ami-swarm demo: seed {seed}, {steps} steps ({steps * period_s:g} s of sim time), lockstep through the '
              'ROS 2 graph with the mocap bridge', '',
-             f'{"run":8}{"robot 0":12}{"adversary reward/step":>23}{"victims final dist [m]":>24}'
+             f'{"run":10}{"robot 0":12}{"adversary reward/step":>23}{"victims final dist [m]":>24}'
              f'{"lured victims":>15}{"wall [s]":>10}']
     for row in rows:
-        lines.append(f'{row["label"]:8}{row["method"]:12}{row["adversary_reward_mean"]:>23.4f}'
+        lines.append(f'{row["label"]:10}{row["method"]:12}{row["adversary_reward_mean"]:>23.4f}'
                      f'{row["victim_distance_final_m"]:>24.3f}{int(row["lured_victims_final"]):>11d} / 9'
                      f'{row["wall_s"]:>10.0f}')
     lines.append('')
@@ -54,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
     from epuck_sim.task import TaskConfig
 
     rows = []
-    for label, method in RUNS:
+    for label, method in runs():
         folder = args.out / label
         if folder.exists():
             if not (folder / 'launch.log').exists():
