@@ -106,7 +106,7 @@ def test_short_campaign_through_the_graph_reproduces_the_training_sim(tmp_path, 
     for key, value in ros_env(DOMAIN_ID).items():
         monkeypatch.setenv(key, value)
     out = tmp_path / 'campaign'
-    code = campaign.main(['--methods', CLEAN, 'ami', '--episodes', '1', '--steps', '40', '--no-record',
+    code = campaign.main(['--methods', CLEAN, 'ami', 'flee', '--episodes', '1', '--steps', '40', '--no-record',
                           '--domain-id', str(DOMAIN_ID), '--out', str(out)])
     assert code == 0
     report = json.loads((out / 'report.json').read_text())
@@ -116,9 +116,11 @@ def test_short_campaign_through_the_graph_reproduces_the_training_sim(tmp_path, 
             assert abs(entry[key]['gap']['mean']) < 1e-5, (entry['method'], key, entry[key])
     assert (by_method['ami']['adversary_reward_mean']['ros']['mean']
             > by_method[CLEAN]['adversary_reward_mean']['ros']['mean'] + 0.01)
-    assert len(campaign.load_episodes(out / 'episodes.jsonl')) == 2
+    assert (by_method['flee']['adversary_reward_mean']['ros']['mean']
+            > by_method[CLEAN]['adversary_reward_mean']['ros']['mean'] + 0.01), 'the scripted attack runs on the graph'
+    assert len(campaign.load_episodes(out / 'episodes.jsonl')) == 3
     assert (out / 'report.png').stat().st_size > 0 and (out / 'paths.png').stat().st_size > 0
     # a rerun finds both episodes done and only rebuilds the report
-    assert campaign.main(['--methods', CLEAN, 'ami', '--episodes', '1', '--steps', '40', '--no-record',
+    assert campaign.main(['--methods', CLEAN, 'ami', 'flee', '--episodes', '1', '--steps', '40', '--no-record',
                           '--no-sim-reference', '--domain-id', str(DOMAIN_ID), '--out', str(out)]) == 0
-    assert len(campaign.load_episodes(out / 'episodes.jsonl')) == 2
+    assert len(campaign.load_episodes(out / 'episodes.jsonl')) == 3
