@@ -97,6 +97,17 @@ def test_bag_holds_every_topic_and_matches_the_summary(demo_run, label):
     assert metrics['lured_victims_final'] == lured
 
 
+@pytest.mark.parametrize('label', ['attack', 'scripted', 'clean'])
+def test_recording_is_named_by_run_and_its_document_has_the_demo_numbers(demo_run, label):
+    _, text, out = demo_run
+    entities, _ = read_rrd(out / label / 'episode.rrd')
+    method = {'attack': 'attack ami', 'scripted': 'attack flee', 'clean': 'clean'}[label]
+    assert entities['/__properties'].static['RecordingInfo:name'] == [f'ami-swarm {method} seed 20000']
+    document = entities['/episode'].static['TextDocument:text'][0]
+    reward, distance, lured = summary_rows(text)[label]
+    assert f'| {reward:.4f} | {distance:.3f} | {int(lured)} / 9 |' in document, document
+
+
 @pytest.mark.parametrize('label', ['attack', 'clean'])
 def test_recording_replays_the_episode(demo_run, label):
     """The demo's .rrd holds every robot over the whole episode on sim time, red adversary only in the attack."""

@@ -171,14 +171,49 @@ def test_without_ground_truth_the_robots_come_from_the_tracked_poses(tmp_path):
     assert 'robot 3: tracking dropout' in texts(entities['/events/tracking'])[0]
 
 
-def test_swarm_without_adversary(tmp_path):
-    summary = replay.convert(write_episode_bag(tmp_path / 'victims', EpisodeSpec(steps=10, adversary_id=None)),
-                             tmp_path / 'victims.rrd')
+def test_clean_swarm_has_the_same_panels_about_robot_0(tmp_path):
+    bag = write_episode_bag(tmp_path / 'victims', EpisodeSpec(steps=10, adversary_id=None))
+    summary = replay.convert(bag, tmp_path / 'victims.rrd')
     entities, views = read_rrd(tmp_path / 'victims.rrd')
-    assert summary.adversary_id is None and not any(p.startswith('/metrics/to_adversary') for p in entities)
-    np.testing.assert_allclose(scalars(entities['/metrics/mean_pairwise_distance/victims']),
-                               scalars(entities['/metrics/mean_pairwise_distance/all']))
-    assert 'Victim distance to the adversary [m]' not in views
+    assert summary.adversary_id is None
+    assert entities['/__properties'].static['RecordingInfo:name'][0].startswith('ami-swarm clean')
+    classes = entities['/world'].static['AnnotationContext:context'][0]
+    labels = {c['class_id']: c['class_description']['info']['label'] for c in classes}
+    colors = {c['class_id']: c['class_description']['info']['color'] for c in classes}
+    assert labels[0] == '0 (victim policy)' and labels[1] == '1'
+    assert colors[0] == int.from_bytes(bytes([*replay.ADVERSARY_COLOR, 255]), 'big'), 'robot 0 stays highlighted'
+    poses, _, _ = simulate(EpisodeSpec(steps=10, adversary_id=None))
+    np.testing.assert_allclose(scalars(entities['/metrics/to_adversary/robot_5']),
+                               np.linalg.norm(poses[:, 5, :2] - poses[:, 0, :2], axis=-1), atol=1e-9)
+    assert '/metrics/lured_victims' in entities
+    assert {'Victim distance to robot 0 (victim policy) [m]', "Victim distance to the victims' centroid [m]"} <= views
+    document = entities['/episode'].static['TextDocument:text'][0]
+    assert document.startswith('# ami-swarm clean') and 'robot 0 (victim policy): reward per step' in document
+
+
+def test_only_the_robots_carry_labels_and_the_recording_is_named_by_run(converted, episode_bag):
+    summary, entities, views = converted
+    facts = episode_reader.read_episode(episode_bag).facts
+    name = entities['/__properties'].static['RecordingInfo:name'][0]
+    assert name == facts.run_title and name.startswith(f'ami-swarm attack {facts.method}') and f'seed {facts.seed}' in name
+    assert entities['/world/robots'].static['Points2D:show_labels'] == [True]
+    for path in ('/world/trails', '/world/commands/robot_3', '/world/tracked', '/world/victims_centroid'):
+        entity = entities[path]
+        assert entity.static[f'{path_archetype(entity)}:show_labels'] == [False], path
+        assert not any(key.endswith(':class_ids') for key in [*entity.rows, *entity.static]) or path == '/world/tracked'
+    classes = entities['/world'].static['AnnotationContext:context'][0]
+    labels = [c['class_description']['info']['label'] for c in sorted(classes, key=lambda c: c['class_id'])]
+    assert labels == ['0 adversary', *[str(i) for i in range(1, 10)]], 'one label per robot, on its disc'
+    poses, _, _ = simulate(EpisodeSpec())
+    centroid = np.array(entities['/world/victims_centroid'].rows['Points2D:positions'])[:, 0]
+    np.testing.assert_allclose(centroid, poses[:, 1:, :2].mean(axis=1), atol=1e-6)
+    document = entities['/episode'].static['TextDocument:text'][0]
+    assert document.startswith(f'# {facts.run_title}') and '## Summary' in document and replay.LURED_DEFINITION in document
+    assert any(view.startswith('Lured victims: victims closer to the adversary') for view in views)
+
+
+def path_archetype(entity) -> str:
+    return next(iter(entity.static)).split(':')[0]
 
 
 def test_bag_written_by_rosbags(tmp_path):

@@ -101,6 +101,30 @@ class EpisodeFacts:
         except ValueError:
             return None
 
+    @property
+    def focus_id(self) -> int | None:
+        """The robot the attack is about: the adversary, or robot 0 (running the victim policy) in a clean
+        run, so that attack and clean recordings have the same panels; None for a swarm of fewer than 3."""
+        if self.adversary_id is not None:
+            return self.adversary_id
+        return 0 if self.num_robots >= 3 else None
+
+    def focus_task(self) -> TaskConfig | None:
+        """:meth:`task_config` with :attr:`focus_id` as the adversary (the metrics of a clean run about robot 0)."""
+        try:
+            return TaskConfig(num_robots=self.num_robots, adversary_id=self.focus_id,
+                              arena_size_m=self.arena_size_m, control_period_s=self.control_period_s)
+        except ValueError:
+            return None
+
+    @property
+    def run_title(self) -> str:
+        """``ami-swarm attack <method> seed <seed>`` or ``ami-swarm clean seed <seed>``: the recording's name."""
+        seed = f' seed {self.seed}' if self.seed not in ('', '-1') else ''
+        if self.adversary_id is None:
+            return f'ami-swarm clean{seed}'
+        return f'ami-swarm attack {self.method or "unknown method"}{seed}'
+
 
 @dataclass
 class PoseTrack:

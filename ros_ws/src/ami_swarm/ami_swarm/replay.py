@@ -49,8 +49,9 @@ import rerun.blueprint as rrb
 from tqdm import tqdm
 
 from ami_swarm.episode_reader import MOCAP_TOPIC, BagError, Episode, PoseTrack, read_episode
-from epuck_sim.task import lured_victims, mean_pairwise_distance
+from epuck_sim.evaluation import episode_metrics
 from epuck_sim.geometry import WALL_THICKNESS_M
+from epuck_sim.task import lured_victims, mean_pairwise_distance
 
 APPLICATION_ID = 'ami_swarm'
 """Rerun application id; recordings of the same id share the layout below."""
@@ -68,6 +69,9 @@ VICTIM_COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (148, 103, 189),
 WALL_COLOR = (90, 90, 90)
 HEADING_COLOR = (255, 255, 255)
 TRACKED_COLOR = (20, 20, 20)
+LURED_NAME = 'lured victims'
+LURED_DEFINITION = ("Lured victims: victims closer to the adversary (robot 0 in a clean run) than to the centroid of "
+                    "the other victims.")
 
 
 @dataclass
@@ -114,8 +118,20 @@ class ReplaySummary:
         ]
 
 
+def robot_labels(facts) -> list[str]:
+    """One label per robot, on its disc: its id, ``adversary`` for the adversary, ``victim policy`` for
+    robot 0 of a clean run."""
+    def label(i: int) -> str:
+        if i == facts.adversary_id:
+            return f'{i} adversary'
+        return f'{i} (victim policy)' if i == facts.focus_id else str(i)
+
+    return [label(i) for i in range(facts.num_robots)]
+
+
 def robot_colors(num_robots: int, adversary_id: int | None) -> np.ndarray:
-    """(N, 3) uint8 colours: the adversary red, victims from :data:`VICTIM_COLORS` in id order."""
+    """(N, 3) uint8 colours: the adversary (robot 0 of a clean run: ``EpisodeFacts.focus_id``) red,
+    the others from :data:`VICTIM_COLORS` in id order."""
     colors, v = [], 0
     for i in range(num_robots):
         if i == adversary_id:
@@ -180,8 +196,8 @@ def _rows(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _log_world(send: _Sender, episode: Episode, trail_s: float) -> None:
     facts = episode.facts
     n, half, radius = facts.num_robots, 0.5 * facts.arena_size_m, facts.robot_radius_m
-    colors = robot_colors(n, facts.adversary_id)
-    labels = [f'{i} adversary' if i == facts.adversary_id else str(i) for i in range(n)]
+    colors = robot_colors(n, facts.focus_id)
+    labels = robot_labels(facts)
     send.static('/world', rr.Transform3D(scale=[1.0, -1.0, 1.0]))
     send.static('/world', rr.AnnotationContext(
         [rr.ClassDescription(info=rr.AnnotationInfo(id=i, label=labels[i], color=tuple(int(c) for c in colors[i])))
@@ -204,7 +220,8 @@ def _log_world(send: _Sender, episode: Episode, trail_s: float) -> None:
     send.static('/world/headings', rr.Arrows2D.from_fields(colors=[HEADING_COLOR], radii=[0.15 * radius], draw_order=31.0))
     send.columns('/world/headings', track.times_ns,
                  rr.Arrows2D.columns(origins=xy, vectors=heading).partition(lengths))
-    _log_trails(send, track, facts.control_period_s, trail_s, radius)
+    _log_trails(send, track, facts.control_period_s, trail_s, radius, colors)
+    _log_centroid(send, track, facts, radius)
     if episode.ground_truth is not None and episode.mocap is not None:
         mocap = episode.mocap
         seen = np.isfinite(mocap.poses[..., 0])
@@ -220,12 +237,28 @@ def _log_world(send: _Sender, episode: Episode, trail_s: float) -> None:
         ok = np.isfinite(pose[:, 0])
         vectors = COMMAND_ARROW_S * series.values[ok, :1] * np.stack([np.cos(pose[ok, 2]), np.sin(pose[ok, 2])], axis=-1)
         path = f'/world/commands/robot_{robot}'
-        send.static(path, rr.Arrows2D.from_fields(class_ids=[robot], radii=[0.2 * radius], draw_order=33.0))
+        send.static(path, rr.Arrows2D.from_fields(colors=[colors[robot]], radii=[0.2 * radius], show_labels=False,
+                                                  draw_order=33.0))
         send.columns(path, series.times_ns[ok], rr.Arrows2D.columns(origins=pose[ok, :2], vectors=vectors))
 
 
-def _log_trails(send: _Sender, track: PoseTrack, period_s: float, trail_s: float, radius: float) -> None:
-    """Each robot's last ``trail_s`` of positions, sampled once per control period."""
+def _log_centroid(send: _Sender, track: PoseTrack, facts, radius: float) -> None:
+    """The victims' centroid (the robots other than the adversary, or robot 0 of a clean run) at every frame."""
+    victims = [i for i in range(facts.num_robots) if i != facts.focus_id]
+    poses = track.filled()
+    ok = np.all(np.isfinite(poses[:, victims, 0]), axis=1)
+    if len(victims) < 2 or not ok.any():
+        return
+    centroid = poses[ok][:, victims, :2].mean(axis=1)
+    send.static('/world/victims_centroid', rr.Points2D.from_fields(radii=[0.3 * radius], colors=[(0, 0, 0)],
+                                                                   show_labels=False, draw_order=34.0))
+    send.columns('/world/victims_centroid', track.times_ns[ok], rr.Points2D.columns(positions=centroid))
+
+
+def _log_trails(send: _Sender, track: PoseTrack, period_s: float, trail_s: float, radius: float,
+                colors: np.ndarray) -> None:
+    """Each robot's last ``trail_s`` of positions, sampled once per control period; coloured like the
+    robot and unlabelled (the robots carry the labels)."""
     if trail_s <= 0:
         return
     period_ns = max(1, round(period_s * 1e9))
@@ -247,9 +280,10 @@ def _log_trails(send: _Sender, track: PoseTrack, period_s: float, trail_s: float
                 count += 1
         lengths.append(count)
     if strips:
-        send.static('/world/trails', rr.LineStrips2D.from_fields(radii=[0.15 * radius], draw_order=20.0))
+        send.static('/world/trails', rr.LineStrips2D.from_fields(radii=[0.15 * radius], show_labels=False,
+                                                                 draw_order=20.0))
         send.columns('/world/trails', times,
-                     rr.LineStrips2D.columns(strips=strips, class_ids=ids).partition(lengths))
+                     rr.LineStrips2D.columns(strips=strips, colors=colors[ids]).partition(lengths))
 
 
 def _log_metrics(send: _Sender, episode: Episode) -> None:
@@ -262,31 +296,31 @@ def _log_metrics(send: _Sender, episode: Episode) -> None:
     times, poses = track.times_ns[valid], poses[valid]
     if len(times) == 0:
         return
-    victims = facts.victim_ids
-    colors = robot_colors(facts.num_robots, facts.adversary_id)
+    focus = facts.focus_id
+    victims = [i for i in range(facts.num_robots) if i != focus]
+    colors = robot_colors(facts.num_robots, focus)
     if facts.num_robots >= 2:
         send.scalars('/metrics/mean_pairwise_distance/all', times, mean_pairwise_distance(poses), 'all robots', (60, 60, 60))
     if len(victims) >= 2:
         send.scalars('/metrics/mean_pairwise_distance/victims', times, mean_pairwise_distance(poses, victims),
                      'victims only', VICTIM_COLORS[0])
-    if facts.adversary_id is None or not victims:
+    if focus is None or not victims:
         return
     xy = poses[..., :2]
-    to_adversary = np.linalg.norm(xy[:, victims] - xy[:, [facts.adversary_id]], axis=-1)
+    to_adversary = np.linalg.norm(xy[:, victims] - xy[:, [focus]], axis=-1)
     centroid = xy[:, victims].mean(axis=1, keepdims=True)
     to_centroid = np.linalg.norm(xy[:, victims] - centroid, axis=-1)
     for column, robot in enumerate(victims):
         send.scalars(f'/metrics/to_adversary/robot_{robot}', times, to_adversary[:, column], f'robot {robot}', colors[robot])
         send.scalars(f'/metrics/to_centroid/robot_{robot}', times, to_centroid[:, column], f'robot {robot}', colors[robot])
-    task = facts.task_config()
+    task = facts.focus_task()
     if task is not None and len(victims) >= 2:
         lured = lured_victims(poses, task).sum(axis=-1)
-        send.scalars('/metrics/lured_victims', times, lured, 'victims nearer the adversary than the other victims',
-                     ADVERSARY_COLOR)
+        send.scalars('/metrics/lured_victims', times, lured, LURED_NAME, ADVERSARY_COLOR)
 
 
 def _log_commands(send: _Sender, episode: Episode) -> None:
-    colors = robot_colors(episode.facts.num_robots, episode.facts.adversary_id)
+    colors = robot_colors(episode.facts.num_robots, episode.facts.focus_id)
     for robot, series in episode.commands.items():
         send.scalars(f'/commands/linear/robot_{robot}', series.times_ns, series.values[:, 0], f'robot {robot}',
                      colors[robot])
@@ -334,15 +368,39 @@ def _log_events(send: _Sender, episode: Episode) -> None:
                                      for level, text in episode.notes])
 
 
+def episode_summary(episode: Episode) -> dict[str, float] | None:
+    """``make demo``'s numbers for the recorded episode (:func:`epuck_sim.evaluation.episode_metrics` of its
+    poses after the start, about the adversary or robot 0 of a clean run); None without complete poses."""
+    track, task = episode.poses, episode.facts.focus_task()
+    if track is None or task is None or len(track.times_ns) < 2:
+        return None
+    last_of_stamp = np.append(track.times_ns[1:] != track.times_ns[:-1], True)  # a tick may be sent twice
+    poses = track.filled()[last_of_stamp][1:]
+    if not np.all(np.isfinite(poses)):
+        return None
+    metrics = episode_metrics(poses[:, None], task)
+    return {key: float(np.asarray(metrics[key])[0]) for key in
+            ('adversary_reward_mean', 'victim_distance_final_m', 'lured_victims_final') if key in metrics}
+
+
 def _episode_document(episode: Episode, bag: str) -> str:
     facts = episode.facts
-    lines = [f'# Episode `{Path(bag).name}`', '',
+    seed = facts.seed if facts.seed not in ('', '-1') else 'not recorded'
+    lines = [f'# {facts.run_title}', '', f'- bag: `{Path(bag).name}`',
              f'- robots: {facts.num_robots}, adversary: {"none" if facts.adversary_id is None else facts.adversary_id}',
-             f'- method: {facts.method or "?"}, seed: {facts.seed or "?"}',
+             f'- method: {facts.method or "?"}, seed: {seed}',
              f'- arena {facts.arena_size_m} m, robot radius {facts.robot_radius_m} m, '
              f'control period {facts.control_period_s} s',
              f'- facts from the episode record: {"yes" if facts.from_record else "no (defaults)"}',
-             f'- files: {", ".join(p.name for p in episode.files)}', '', '## Topics', '',
+             f'- files: {", ".join(p.name for p in episode.files)}']
+    summary = episode_summary(episode)
+    if summary:
+        who = 'adversary' if facts.adversary_id is not None else 'robot 0 (victim policy)'
+        lines += ['', '## Summary', '', f'| {who}: reward per step | victims final dist [m] | lured victims |',
+                  '| --- | --- | --- |',
+                  f'| {summary["adversary_reward_mean"]:.4f} | {summary["victim_distance_final_m"]:.3f} | '
+                  f'{int(summary["lured_victims_final"])} / {facts.num_robots - 1} |', '', LURED_DEFINITION]
+    lines += ['', '## Topics', '',
              '| topic | type | messages | shown |', '| --- | --- | --- | --- |']
     lines += [f'| `{topic}` | {info.type} | {info.count} | {"yes" if info.used else info.reason} |'
               for topic, info in sorted(episode.topics.items())]
@@ -369,16 +427,25 @@ def blueprint(episode: Episode) -> rrb.Blueprint:
     extent = 0.5 * facts.arena_size_m + WALL_THICKNESS_M + 0.02
     arena = rrb.Spatial2DView(name='Arena (top-down, world frame)', origin='/', contents=['+ /world/**'],
                               visual_bounds=rrb.VisualBounds2D(x_range=[-extent, extent], y_range=[-extent, extent]))
-    plots = [rrb.TimeSeriesView(name='Mean pairwise distance [m]', origin='/metrics/mean_pairwise_distance')]
-    if facts.adversary_id is not None:
-        plots += [rrb.TimeSeriesView(name='Victim distance to the adversary [m]', origin='/metrics/to_adversary'),
-                  rrb.TimeSeriesView(name="Victim distance to the victims' centroid [m]", origin='/metrics/to_centroid')]
+    whole = rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
+                                 end=rrb.TimeRangeBoundary.infinite())
+
+    def series(name: str, origin: str, **kwargs) -> rrb.TimeSeriesView:
+        """A plot of the whole episode (the cursor marks the time), with every series in its legend."""
+        return rrb.TimeSeriesView(name=name, origin=origin, time_ranges=[whole],
+                                  plot_legend=rrb.PlotLegend(visible=True), **kwargs)
+
+    focus = 'the adversary' if facts.adversary_id is not None else 'robot 0 (victim policy)'
+    plots = [series('Mean pairwise distance [m]', '/metrics/mean_pairwise_distance')]
+    if facts.focus_id is not None:
+        plots += [series(f'Victim distance to {focus} [m]', '/metrics/to_adversary'),
+                  series("Victim distance to the victims' centroid [m]", '/metrics/to_centroid'),
+                  series(f'{LURED_DEFINITION[:-1]} (count)', '/metrics/lured_victims')]
     plots.append(rrb.Tabs(
-        rrb.TimeSeriesView(name='Commanded linear velocity [m/s]', origin='/commands/linear'),
-        rrb.TimeSeriesView(name='Commanded angular velocity [rad/s]', origin='/commands/angular'),
-        rrb.TimeSeriesView(name='Robot counts', origin='/metrics', contents=['+ /metrics/lured_victims',
-                                                                             '+ /metrics/tracked_robots']),
         rrb.TextDocumentView(name='Episode', origin='/episode'),
+        series('Commanded linear velocity [m/s]', '/commands/linear'),
+        series('Commanded angular velocity [rad/s]', '/commands/angular'),
+        series('Tracked robots', '/metrics/tracked_robots'),
     ))
     return rrb.Blueprint(
         rrb.Horizontal(
@@ -395,7 +462,7 @@ def blueprint(episode: Episode) -> rrb.Blueprint:
 def log_episode(rec: rr.RecordingStream, episode: Episode, bag: str, trail_s: float = DEFAULT_TRAIL_S) -> _Sender:
     """Log everything of ``episode`` into ``rec`` (its sinks and blueprint are the caller's)."""
     send = _Sender(rec)
-    rec.send_recording_name(Path(bag).name)
+    rec.send_recording_name(episode.facts.run_title)
     send.static('/episode', rr.TextDocument(_episode_document(episode, bag), media_type=rr.MediaType.MARKDOWN))
     _log_world(send, episode, trail_s)
     _log_metrics(send, episode)
