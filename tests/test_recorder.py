@@ -346,3 +346,23 @@ def test_recorder_refuses_a_non_empty_bag_path(tmp_path):
         assert wait_exit(started[0], 30) == 1
     assert 'refusing to overwrite' in log.read_text()
     assert (folder / 'taken_0.mcap').read_bytes() == b'precious'
+
+
+def test_the_episode_record_is_in_the_file_from_the_start(tmp_path):
+    """A recording cut by SIGKILL (the file as it is on disk while the recorder runs) still says what
+    the episode was, and the reader suggests bag_repair."""
+    from ami_swarm import episode_reader
+
+    writer = bag.BagWriter(tmp_path / 'live', chunk_size=1024)
+    index = writer.add_topic(bag.Topic('/chatter', 'std_msgs/msg/String', [], '',
+                                       *bag.message_definition('std_msgs/msg/String')))
+    writer.set_episode({'num_robots': '4', 'adversary_id': '0', 'method': 'ami', 'seed': '7'})
+    for k in range(50):
+        writer.write(index, serialize_message(String(data='x' * 100)), k, k)
+    writer.flush()
+    cut = tmp_path / 'cut.mcap'
+    cut.write_bytes(bag.storage_files(tmp_path / 'live')[0].read_bytes())
+    writer.abort()
+    episode = episode_reader.read_episode(cut)
+    assert episode.facts.from_record and (episode.facts.method, episode.facts.seed) == ('ami', '7')
+    assert any('bag_repair' in text for _, text in episode.notes), episode.notes

@@ -150,6 +150,7 @@ def test_cli_writes_the_rrd_beside_the_bag(episode_bag, tmp_path, capsys):
     assert (tmp_path / 'run_1.rrd').stat().st_size > 0
     out = capsys.readouterr().out
     assert 'run_1.rrd' in out and '10 robots, adversary robot 0' in out
+    assert f'view it with: rerun --bind 127.0.0.1 {tmp_path / "run_1.rrd"}' in out, 'the viewer on loopback'
 
 
 def test_split_bag_and_lone_mcap_file(tmp_path):
@@ -251,7 +252,9 @@ def test_truncated_bag_keeps_what_was_written(tmp_path, caplog):
     mcap_file.write_bytes(data[: int(0.6 * len(data))])
     summary = replay.convert(bag, tmp_path / 'cut.rrd')
     assert summary.ok and 0 < summary.pose_frames < 41
-    assert any('damaged or truncated' in w and 'kept the' in w for w in summary.warnings)
+    cut = [w for w in summary.warnings if 'truncated (it ends in the middle of a record)' in w and 'kept the' in w]
+    assert cut and f'Recover it with: ros2 run ami_swarm bag_repair {bag}' in cut[0], summary.warnings
+    assert not any('EndOfFile' in w or 'unpack requires' in w for w in summary.warnings), 'no raw reader errors'
     assert replay.main([str(bag), '--save', str(tmp_path / 'cut2.rrd')]) == 0
     assert 'truncated' in caplog.text
 
@@ -288,11 +291,25 @@ def test_bag_of_another_project(tmp_path, capsys):
     assert 'no robot poses' in capsys.readouterr().err
 
 
-def test_episode_record_missing_falls_back_to_defaults(tmp_path):
-    bag = write_episode_bag(tmp_path / 'no_record', EpisodeSpec(steps=5, num_robots=6, episode_record=False, dropouts=[]))
+def test_episode_record_missing_takes_the_adversary_from_the_policy_metadata(tmp_path):
+    spec = EpisodeSpec(steps=5, num_robots=6, episode_record=False, dropouts=[], adversary_id=2)
+    bag = write_episode_bag(tmp_path / 'no_record', spec)
     summary = replay.convert(bag, tmp_path / 'no_record.rrd')
-    assert summary.ok and summary.num_robots == 6 and summary.adversary_id == 0 and not summary.facts_from_record
-    assert any('using defaults, 6 robots (from the pose arrays)' in w for w in summary.warnings)
+    assert summary.ok and summary.num_robots == 6 and summary.adversary_id == 2 and not summary.facts_from_record
+    assert any("adversary robot 2, method 'scripted' from /robot_2/policy_metadata" in w for w in summary.warnings)
+
+
+def test_episode_record_missing_and_no_policy_metadata_falls_back_to_the_rosout_line_or_defaults(tmp_path):
+    from ami_swarm.episode_reader import Episode, EpisodeFacts, LogLine, _facts
+
+    episode = Episode(facts=EpisodeFacts(num_robots=0, adversary_id=None))
+    episode.rosout.append(LogLine(0, 'INFO', 'robot_3.adversary', 'robot 3: adversary policy scripted:flee (flee, '
+                                                                   'sha256 ) -> /robot_3/cmd_vel'))
+    facts = _facts(None, 6, [], episode)
+    assert (facts.adversary_id, facts.method) == (3, 'flee')
+    notes = []
+    facts = _facts(None, 6, notes, Episode(facts=EpisodeFacts(num_robots=0, adversary_id=None)))
+    assert facts.adversary_id == 0 and 'using defaults, 6 robots (from the pose arrays)' in notes[0][1]
 
 
 @pytest.mark.parametrize('case', ['missing', 'empty_folder', 'not_mcap'])
@@ -348,7 +365,7 @@ def test_serve_on_a_taken_port_is_a_clear_error(episode_bag):
     with socket.socket() as taken:
         taken.bind(('127.0.0.1', 0))
         taken.listen()
-        with pytest.raises(OSError, match=r'cannot serve on 127\.0\.0\.1:'):
+        with pytest.raises(OSError, match=r'cannot serve on 127\.0\.0\.1:.*choose another with --port'):
             replay.serve(episode_bag, port=taken.getsockname()[1])
 
 

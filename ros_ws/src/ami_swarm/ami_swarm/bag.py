@@ -299,6 +299,8 @@ class _StorageFile:
         self.writer.start(profile='ros2', library=LIBRARY)
         self.schemas: dict[str, int] = {}
         self.channels: list[int] = []
+        self.episode_written: dict[str, str] | None = None
+        """The episode record last written into this file (at open or when set, again at close if changed)."""
         for topic in topics:
             self.add_channel(topic)
         self.writer.add_metadata(ROSBAG2_RECORD, {'serialized_metadata': dump_yaml(opening_metadata)})
@@ -313,9 +315,14 @@ class _StorageFile:
     def size(self) -> int:
         return self.stream.tell()
 
+    def write_episode(self, episode: dict[str, str]) -> None:
+        """The episode record, now (a reader takes the last one; a truncated file keeps the early one)."""
+        self.writer.add_metadata(EPISODE_RECORD, episode)
+        self.episode_written = dict(episode)
+
     def close(self, metadata: dict, episode: dict[str, str] | None) -> None:
-        if episode:
-            self.writer.add_metadata(EPISODE_RECORD, episode)
+        if episode and episode != self.episode_written:
+            self.write_episode(episode)
         self.writer.add_metadata(ROSBAG2_RECORD, {'serialized_metadata': dump_yaml(metadata)})
         self.writer.finish()
         self.stream.close()
@@ -367,6 +374,8 @@ class BagWriter:
         self.files.append(FileStats(name))
         self.storage = _StorageFile(self.folder / name, self.compression, self.chunk_size, self.topics,
                                     self.metadata(opening=True))
+        if self.episode:
+            self.storage.write_episode(self.episode)
         write_metadata_yaml(self.folder, self.metadata())
 
     def _close_current(self) -> None:
@@ -381,10 +390,14 @@ class BagWriter:
         return len(self.topics) - 1
 
     def set_episode(self, record: dict[str, str]) -> None:
-        """Episode facts for :data:`EPISODE_RECORD`, written into each file when it closes (and into metadata.yaml now)."""
+        """Episode facts for :data:`EPISODE_RECORD`: into metadata.yaml now, into the open file when first set
+        (so that a truncated file has them) and into each file again when it closes, if they changed."""
         if record != self.episode:
+            first = not self.episode
             self.episode = dict(record)
             write_metadata_yaml(self.folder, self.metadata())
+            if first and self.storage is not None:
+                self.storage.write_episode(self.episode)
 
     def write(self, topic_index: int, data: bytes, log_time_ns: int, publish_time_ns: int) -> None:
         current = self.files[-1]
@@ -573,8 +586,7 @@ def repair_bag(path: Path) -> RepairReport:
         if contents.intact:
             report.lines.append(f'{contents.path.name}: intact, {stats.message_count} messages')
             continue
-        has_episode = any(r.name == EPISODE_RECORD for r in contents.metadata)
-        _rewrite(contents, topics, stats, None if has_episode else episode,
+        _rewrite(contents, topics, stats, episode or None,
                  lambda opening: bag_metadata(topics.values(), files, custom, opening=opening))
         report.lines.append(f'{contents.path.name}: {contents.problem}; recovered {stats.message_count} messages '
                             f'(original kept as {contents.path.name}.truncated)')
@@ -585,16 +597,23 @@ def repair_bag(path: Path) -> RepairReport:
 
 
 def _recover_episode(files: list[FileContents], old_metadata: dict | None, topics: dict[str, Topic]) -> dict[str, str]:
+    """The episode facts of a damaged bag: the last record in its files (a file has one from its start), updated
+    by the old metadata.yaml's (written on every change), the policies filled from ``policy_metadata``."""
+    episode: dict[str, str] = {}
     for contents in files:
         for record in contents.metadata:
             if record.name == EPISODE_RECORD:
-                return dict(record.metadata)
-    episode: dict[str, str] = {}
+                episode = dict(record.metadata)
     try:
-        episode = json.loads(((old_metadata or {}).get('custom_data') or {}).get(EPISODE_RECORD, '{}'))
+        from_yaml = json.loads(((old_metadata or {}).get('custom_data') or {}).get(EPISODE_RECORD, '{}'))
     except (ValueError, AttributeError):
-        episode = {}
-    policies = json.loads(episode.get('policies', '{}')) if episode else {}
+        from_yaml = {}
+    if isinstance(from_yaml, dict):
+        episode.update({str(k): str(v) for k, v in from_yaml.items()})
+    try:
+        policies = json.loads(episode.get('policies', '{}')) if episode else {}
+    except ValueError:
+        policies = {}
     for contents in files:
         ids = {c.id: c.topic for c in contents.channels.values()}
         for message in contents.messages:

@@ -53,7 +53,7 @@ def format_summary(rows: list[dict], seed: int, steps: int, period_s: float) -> 
         lines.append(f'{row["label"]}: bag {row["bag"]}')
         lines.append(f'{" " * len(row["label"])}  recording {row["rrd"]}')
     rrds = ' '.join(str(row['rrd']) for row in rows)
-    lines += ['', f'open in Rerun: .venv/bin/rerun {rrds}']
+    lines += ['', f'open in Rerun: .venv/bin/rerun --bind 127.0.0.1 {rrds}']
     return '\n'.join(lines)
 
 

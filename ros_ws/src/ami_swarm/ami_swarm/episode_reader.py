@@ -480,14 +480,29 @@ def _read_file(path: Path, collector: _Collector, progress: Callable[[int], None
             progress(stream.tell())
     except Exception as error:  # truncated or corrupt data: keep what came before it
         if records == 0:
-            notes.append(('warning', f'{path.name} is not an MCAP file ({type(error).__name__}: {error}); skipped'))
+            notes.append(('warning', f'{path.name} is not an MCAP file ({_plain(error)}); skipped'))
             return False
-        notes.append(('warning', f'{path.name} is damaged or truncated ({type(error).__name__}: {error}); '
-                                 f'kept the {collector.episode.messages - before} messages before that point'))
+        notes.append(('warning', f'{path.name} is {_plain(error)}: kept the {collector.episode.messages - before} '
+                                 f'messages before that point. {repair_hint(path)}'))
         return True
     if not footer:
-        notes.append(('warning', f'{path.name} has no footer (not closed cleanly); read up to its end'))
+        notes.append(('warning', f'{path.name} was not closed cleanly (no footer); read up to its end. '
+                                 f'{repair_hint(path)}'))
     return True
+
+
+def repair_hint(path: Path) -> str:
+    """What to run to make a truncated bag whole again."""
+    bag = path.parent if (path.parent / 'metadata.yaml').exists() or path.suffix == '.mcap' else path
+    return f'Recover it with: ros2 run ami_swarm bag_repair {bag}'
+
+
+def _plain(error: Exception) -> str:
+    """A reader error in words: the low-level ones (``EndOfFile``, ``unpack requires a buffer``) mean a cut file."""
+    text = str(error)
+    if type(error).__name__ in ('EndOfFile', 'EOFError') or 'unpack requires a buffer' in text or 'truncated' in text:
+        return 'truncated (it ends in the middle of a record)'
+    return f'damaged ({type(error).__name__}: {text})' if text else f'damaged ({type(error).__name__})'
 
 
 def read_episode(path: str | Path, progress: Callable[[int, int], None] | None = None) -> Episode:
@@ -540,11 +555,39 @@ def _merge_robot_poses(per_robot: dict[int, list[tuple[int, np.ndarray]]], num_r
     return PoseTrack(times, _pose_rows(rows))
 
 
-def _facts(raw: dict[str, str] | None, inferred_robots: int, notes: list[tuple[str, str]]) -> EpisodeFacts:
-    """Episode facts from the metadata record, checked; defaults (TaskConfig, EPUCK2) for what is missing."""
+ADVERSARY_LOG = re.compile(r'robot (\d+): adversary policy \S+ \(([a-z0-9_]+),')
+"""The adversary node's start-up line on ``/rosout`` (robot_node): its robot id and method."""
+
+
+def _adversary_from_topics(episode: Episode) -> tuple[int | None, str, str]:
+    """(adversary id, method, where it was found) from ``/robot_<i>/policy_metadata``, else ``/rosout``."""
+    for robot, text in sorted(episode.policy_metadata.items()):
+        try:
+            meta = json.loads(text)
+        except ValueError:
+            continue
+        if isinstance(meta, dict) and meta.get('role') == 'adversary':
+            return robot, str(meta.get('method', '')), f'/robot_{robot}/policy_metadata'
+    for line in episode.rosout:
+        match = ADVERSARY_LOG.search(line.text)
+        if match:
+            return int(match[1]), match[2], '/rosout'
+    return None, '', ''
+
+
+def _facts(raw: dict[str, str] | None, inferred_robots: int, notes: list[tuple[str, str]],
+           episode: Episode | None = None) -> EpisodeFacts:
+    """Episode facts from the metadata record, checked; without one, the adversary and method from the
+    recorded ``policy_metadata`` or ``/rosout``, and defaults (TaskConfig, EPUCK2) for the rest."""
     defaults = TaskConfig()
     if raw is None:
         num = inferred_robots or defaults.num_robots
+        adversary, method, source = _adversary_from_topics(episode) if episode is not None else (None, '', '')
+        if adversary is not None and adversary < num:
+            notes.append(('warning', f'no {EPISODE_RECORD!r} metadata record (a truncated recording?): adversary '
+                                     f'robot {adversary}, method {method!r} from {source}; {num} robots, defaults for '
+                                     'the rest'))
+            return EpisodeFacts(num_robots=num, adversary_id=adversary, method=method)
         adversary = defaults.adversary_id if defaults.adversary_id is not None and defaults.adversary_id < num else None
         notes.append(('warning', f'no {EPISODE_RECORD!r} metadata record (not an ami_swarm recording?): using defaults, '
                                  f'{num} robots ({"from the pose arrays" if inferred_robots else "default"}), '
@@ -597,7 +640,7 @@ def _assemble(episode: Episode, c: _Collector) -> None:
     widths = [len(rows) for frames in c.pose_arrays.values() for _, rows in frames]
     ids = [*c.robot_poses, *c.commands]
     inferred = max(widths) if widths else (max(ids) + 1 if ids else 0)
-    episode.facts = facts = _facts(c.metadata, inferred, notes)
+    episode.facts = facts = _facts(c.metadata, inferred, notes, episode)
     n = facts.num_robots
     if widths and (min(widths) != n or max(widths) != n):
         notes.append(('warning', f'pose arrays hold {min(widths)}..{max(widths)} poses, the episode has {n} robots; '

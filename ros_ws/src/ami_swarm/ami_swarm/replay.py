@@ -531,7 +531,8 @@ def serve(bag: str | Path, port: int = DEFAULT_PORT, rrd: str | Path | None = No
         try:
             probe.bind((LOOPBACK, port))
         except OSError as error:
-            raise OSError(f'cannot serve on {LOOPBACK}:{port}: {error.strerror}') from error
+            raise OSError(f'cannot serve on {LOOPBACK}:{port}: {error.strerror} (a Rerun viewer listens on {port} by '
+                          f'default); choose another with --port, e.g. --port {port + 1}') from error
     rec = rr.RecordingStream(APPLICATION_ID)
     server = rr.GrpcServerSink(bind_ip=LOOPBACK, port=port)
     sinks = [server]
@@ -577,8 +578,11 @@ def main(argv: list[str] | None = None) -> int:
         return 130
     for line in summary.lines():
         print(line, flush=True)
+    if not args.serve and summary.rrd:
+        print(f'view it with: rerun --bind {LOOPBACK} {summary.rrd}', flush=True)
     if args.serve:
-        print(f'serving on {uri} (loopback only); view it with: rerun {uri}   (Ctrl-C stops)', flush=True)
+        print(f'serving on {uri} (loopback only); view it with: rerun --bind {LOOPBACK} {uri}   (Ctrl-C stops)',
+              flush=True)
         stop.wait()
         rec.disconnect()
     if not summary.ok:
