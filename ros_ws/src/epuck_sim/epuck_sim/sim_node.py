@@ -52,6 +52,9 @@ from epuck_sim.task import TaskConfig
 from geometry_msgs.msg import PoseArray, Twist
 
 LIMITS = np.array([EPUCK2.max_linear_speed_mps, EPUCK2.max_angular_speed_radps])
+FINAL_STATE_GRACE_S = 0.25
+"""With ``exit_on_done``, the sim publishes the episode's final state again and exits this long [s, wall]
+after the last tick, so that best-effort subscribers (the recorder) also get the last ground truth."""
 
 
 class SimNode(Node):
@@ -249,8 +252,12 @@ class SimNode(Node):
 
     def _finish(self) -> None:
         self.done = True
-        self.finished = self.exit_on_done or self.exit_code != 0
         self.awaiting = set()
+        if self.exit_code != 0:
+            self.finished = True
+        elif self.exit_on_done:
+            self.exit_timer = self.create_timer(FINAL_STATE_GRACE_S, self._exit_after_final_state,
+                                                clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f'episode done after {self.step_index} steps')
         answered = np.maximum(self.cmd_count, 1)
         mostly_zero = np.flatnonzero((self.cmd_count > 0) & (self.zero_commands > 0.5 * answered))
@@ -263,6 +270,11 @@ class SimNode(Node):
             self.get_logger().error(f'halted for lack of commands (ticks per robot): {self.halted_ticks.tolist()}')
         self._write_outputs()
         self.timer.cancel()
+
+    def _exit_after_final_state(self) -> None:
+        self.exit_timer.cancel()
+        self._publish_state()
+        self.finished = True
 
     def _write_outputs(self) -> None:
         if self.trajectory_path:
