@@ -121,11 +121,19 @@ def test_recording_holds_the_arena_robots_metrics_and_events(converted):
     assert 'stale' in text['/events/rosout'][0] and texts(entities['/events/rosout'], 'TextLog:level') == ['WARN']
 
 
-def test_trails_cover_the_last_seconds(episode_bag, tmp_path):
-    rrd = tmp_path / 'short_trail.rrd'
+def test_trails_are_sent_once_per_control_period_not_per_frame(episode_bag, tmp_path):
+    """Each robot's position once per control period (the view's time range shows the recent part),
+    instead of every frame re-sending the last seconds of every robot's trail."""
+    rrd = tmp_path / 'trail.rrd'
     replay.convert(episode_bag, rrd, trail_s=0.5)
-    strips = read_rrd(rrd)[0]['/world/trails'].rows['LineStrips2D:strips']
-    assert max(len(strip) for row in strips for strip in row) == 6  # 0.5 s at 0.1 s per point, both ends
+    trails = read_rrd(rrd)[0]['/world/trails']
+    spec = EpisodeSpec()
+    assert trails.times == [k * 100_000_000 for k in range(spec.steps + 1)]
+    rows = trails.rows['Points2D:positions']
+    assert sum(len(row) for row in rows) == (spec.steps + 1) * 10  # ground truth: every robot in every frame
+    poses, _, _ = simulate(spec)
+    np.testing.assert_allclose(np.array(rows), poses[..., :2], atol=1e-6)
+    assert 'Points2D:colors' in trails.rows and 'Points2D:class_ids' not in trails.rows
 
 
 def test_fast_cdr_decoding_matches_mcap_ros2(episode_bag):

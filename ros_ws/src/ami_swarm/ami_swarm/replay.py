@@ -13,9 +13,11 @@ Time is the timeline ``sim_time`` (a duration since the recorder clock's zero: s
 
 Entities (the world frame of REP 103, metres; ``/world`` flips the 2-D view so that +y is up):
 
-- ``/world/walls`` (static Boxes2D), ``/world/robots`` (Points2D), ``/world/headings`` and
-  ``/world/commands/robot_<i>`` (Arrows2D), ``/world/trails`` (LineStrips2D), ``/world/tracked``
-  (Points2D: the tracked poses when ground truth is drawn; dropouts are absent)
+- ``/world/walls`` (static Boxes2D), ``/world/robots`` (Points2D, the only labelled entity: one
+  label per robot), ``/world/headings`` and ``/world/commands/robot_<i>`` (Arrows2D),
+  ``/world/trails`` (Points2D, each robot once per control period, sent once; the arena view's
+  visible time range on it shows the last ``--trail-s``), ``/world/victims_centroid`` (Points2D),
+  ``/world/tracked`` (Points2D: the tracked poses when ground truth is drawn; dropouts are absent)
 - ``/metrics/mean_pairwise_distance/{all,victims}``, ``/metrics/to_adversary/robot_<i>``,
   ``/metrics/to_centroid/robot_<i>``, ``/metrics/lured_victims``, ``/metrics/tracked_robots``
   (Scalars; distances in m)
@@ -69,6 +71,7 @@ VICTIM_COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (148, 103, 189),
 WALL_COLOR = (90, 90, 90)
 HEADING_COLOR = (255, 255, 255)
 TRACKED_COLOR = (20, 20, 20)
+TRAILS = '/world/trails'
 LURED_NAME = 'lured victims'
 LURED_DEFINITION = ("Lured victims: victims closer to the adversary (robot 0 in a clean run) than to the centroid of "
                     "the other victims.")
@@ -193,7 +196,7 @@ def _rows(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return mask.sum(axis=1), np.nonzero(mask)[1]
 
 
-def _log_world(send: _Sender, episode: Episode, trail_s: float) -> None:
+def _log_world(send: _Sender, episode: Episode) -> None:
     facts = episode.facts
     n, half, radius = facts.num_robots, 0.5 * facts.arena_size_m, facts.robot_radius_m
     colors = robot_colors(n, facts.focus_id)
@@ -220,7 +223,7 @@ def _log_world(send: _Sender, episode: Episode, trail_s: float) -> None:
     send.static('/world/headings', rr.Arrows2D.from_fields(colors=[HEADING_COLOR], radii=[0.15 * radius], draw_order=31.0))
     send.columns('/world/headings', track.times_ns,
                  rr.Arrows2D.columns(origins=xy, vectors=heading).partition(lengths))
-    _log_trails(send, track, facts.control_period_s, trail_s, radius, colors)
+    _log_trails(send, track, facts.control_period_s, radius, colors)
     _log_centroid(send, track, facts, radius)
     if episode.ground_truth is not None and episode.mocap is not None:
         mocap = episode.mocap
@@ -255,35 +258,19 @@ def _log_centroid(send: _Sender, track: PoseTrack, facts, radius: float) -> None
     send.columns('/world/victims_centroid', track.times_ns[ok], rr.Points2D.columns(positions=centroid))
 
 
-def _log_trails(send: _Sender, track: PoseTrack, period_s: float, trail_s: float, radius: float,
-                colors: np.ndarray) -> None:
-    """Each robot's last ``trail_s`` of positions, sampled once per control period; coloured like the
-    robot and unlabelled (the robots carry the labels)."""
-    if trail_s <= 0:
-        return
+def _log_trails(send: _Sender, track: PoseTrack, period_s: float, radius: float, colors: np.ndarray) -> None:
+    """Each robot's position once per control period, sent once: the arena view shows the last
+    ``trail_s`` of them (its visible time range on this entity, :func:`blueprint`); unlabelled."""
     period_ns = max(1, round(period_s * 1e9))
     bins = track.times_ns // period_ns
     keep = np.concatenate([[True], bins[1:] != bins[:-1]])
-    times, xy = track.times_ns[keep], track.filled()[keep][..., :2]
-    window = max(1, round(trail_s / period_s))
-    n = xy.shape[1]
-    strips, ids, lengths = [], [], []
-    for k in range(len(times)):
-        segment = xy[max(0, k - window):k + 1]
-        count = 0
-        for i in range(n):
-            points = segment[:, i]
-            points = points[np.isfinite(points[:, 0])]
-            if len(points) >= 2:
-                strips.append(points)
-                ids.append(i)
-                count += 1
-        lengths.append(count)
-    if strips:
-        send.static('/world/trails', rr.LineStrips2D.from_fields(radii=[0.15 * radius], show_labels=False,
-                                                                 draw_order=20.0))
-        send.columns('/world/trails', times,
-                     rr.LineStrips2D.columns(strips=strips, colors=colors[ids]).partition(lengths))
+    times, xy = track.times_ns[keep], track.poses[keep][..., :2]
+    seen = np.isfinite(xy[..., 0])
+    if not seen.any():
+        return
+    lengths, ids = _rows(seen)
+    send.static(TRAILS, rr.Points2D.from_fields(radii=[0.12 * radius], show_labels=False, draw_order=20.0))
+    send.columns(TRAILS, times, rr.Points2D.columns(positions=xy[seen], colors=colors[ids]).partition(lengths))
 
 
 def _log_metrics(send: _Sender, episode: Episode) -> None:
@@ -421,12 +408,17 @@ def _episode_document(episode: Episode, bag: str) -> str:
     return '\n'.join(lines)
 
 
-def blueprint(episode: Episode) -> rrb.Blueprint:
-    """The saved layout: arena and events on the left, metric and command plots on the right."""
+def blueprint(episode: Episode, trail_s: float = DEFAULT_TRAIL_S) -> rrb.Blueprint:
+    """The saved layout: arena and events on the left, metric and command plots on the right. The arena
+    shows the trails' last ``trail_s`` (0: none; a negative value: the whole episode so far)."""
     facts = episode.facts
     extent = 0.5 * facts.arena_size_m + WALL_THICKNESS_M + 0.02
-    arena = rrb.Spatial2DView(name='Arena (top-down, world frame)', origin='/', contents=['+ /world/**'],
-                              visual_bounds=rrb.VisualBounds2D(x_range=[-extent, extent], y_range=[-extent, extent]))
+    start = rrb.TimeRangeBoundary.infinite() if trail_s < 0 else rrb.TimeRangeBoundary.cursor_relative(seconds=-trail_s)
+    trail_range = rrb.VisibleTimeRange(TIMELINE, start=start, end=rrb.TimeRangeBoundary.cursor_relative())
+    arena = rrb.Spatial2DView(name='Arena (top-down, world frame)', origin='/',
+                              contents=['+ /world/**'] + ([f'- {TRAILS}'] if trail_s == 0 else []),
+                              visual_bounds=rrb.VisualBounds2D(x_range=[-extent, extent], y_range=[-extent, extent]),
+                              overrides={TRAILS: rrb.VisibleTimeRanges([trail_range])})
     whole = rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
                                  end=rrb.TimeRangeBoundary.infinite())
 
@@ -459,12 +451,12 @@ def blueprint(episode: Episode) -> rrb.Blueprint:
     )
 
 
-def log_episode(rec: rr.RecordingStream, episode: Episode, bag: str, trail_s: float = DEFAULT_TRAIL_S) -> _Sender:
+def log_episode(rec: rr.RecordingStream, episode: Episode, bag: str) -> _Sender:
     """Log everything of ``episode`` into ``rec`` (its sinks and blueprint are the caller's)."""
     send = _Sender(rec)
     rec.send_recording_name(episode.facts.run_title)
     send.static('/episode', rr.TextDocument(_episode_document(episode, bag), media_type=rr.MediaType.MARKDOWN))
-    _log_world(send, episode, trail_s)
+    _log_world(send, episode)
     _log_metrics(send, episode)
     _log_commands(send, episode)
     if episode.mocap is not None:
@@ -509,9 +501,9 @@ def convert(bag: str | Path, rrd: str | Path | None = None, *, trail_s: float = 
     episode = _read(bag, progress)
     rrd.parent.mkdir(parents=True, exist_ok=True)
     rec = rr.RecordingStream(APPLICATION_ID)
-    rec.set_sinks(rr.FileSink(str(rrd)), default_blueprint=blueprint(episode))
+    rec.set_sinks(rr.FileSink(str(rrd)), default_blueprint=blueprint(episode, trail_s))
     try:
-        send = log_episode(rec, episode, str(bag), trail_s)
+        send = log_episode(rec, episode, str(bag))
     finally:
         rec.flush()
         rec.disconnect()
@@ -539,9 +531,9 @@ def serve(bag: str | Path, port: int = DEFAULT_PORT, rrd: str | Path | None = No
     if rrd is not None:
         Path(rrd).parent.mkdir(parents=True, exist_ok=True)
         sinks.append(rr.FileSink(str(rrd)))
-    rec.set_sinks(*sinks, default_blueprint=blueprint(episode))
+    rec.set_sinks(*sinks, default_blueprint=blueprint(episode, trail_s))
     try:
-        send = log_episode(rec, episode, str(bag), trail_s)
+        send = log_episode(rec, episode, str(bag))
         rec.flush()
     except RuntimeError as error:
         rec.disconnect()
@@ -556,7 +548,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--save', metavar='OUT.rrd', help='write the recording here (default: <bag>.rrd beside the bag)')
     parser.add_argument('--serve', action='store_true', help='serve a live viewer connection on 127.0.0.1 instead')
     parser.add_argument('--port', type=int, default=DEFAULT_PORT, help=f'gRPC port for --serve (default {DEFAULT_PORT})')
-    parser.add_argument('--trail-s', type=float, default=DEFAULT_TRAIL_S, help='trail length [s] (0: none)')
+    parser.add_argument('--trail-s', type=float, default=DEFAULT_TRAIL_S,
+                        help='trail length [s] shown in the arena (0: none, -1: the whole episode so far)')
     parser.add_argument('-v', '--verbose', action='store_true', help='also log informational notes')
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING, format='replay: %(levelname)s: %(message)s')
