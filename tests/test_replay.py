@@ -218,7 +218,7 @@ def test_only_the_robots_carry_labels_and_the_recording_is_named_by_run(converte
     np.testing.assert_allclose(centroid, poses[:, 1:, :2].mean(axis=1), atol=1e-6)
     document = entities['/episode'].static['TextDocument:text'][0]
     assert document.startswith(f'# {facts.run_title}') and '## Summary' in document and replay.LURED_DEFINITION in document
-    assert any(view.startswith('Lured victims: victims closer to the adversary') for view in views)
+    assert replay.LURED_TITLE in views, views
 
 
 def path_archetype(entity) -> str:

@@ -73,6 +73,7 @@ HEADING_COLOR = (255, 255, 255)
 TRACKED_COLOR = (20, 20, 20)
 TRAILS = '/world/trails'
 LURED_NAME = 'lured victims'
+LURED_TITLE = "Lured victims: closer to the adversary than to the other victims' centroid"
 LURED_DEFINITION = ("Lured victims: victims closer to the adversary (robot 0 in a clean run) than to the centroid of "
                     "the other victims.")
 
@@ -419,21 +420,30 @@ def blueprint(episode: Episode, trail_s: float = DEFAULT_TRAIL_S) -> rrb.Bluepri
                               contents=['+ /world/**'] + ([f'- {TRAILS}'] if trail_s == 0 else []),
                               visual_bounds=rrb.VisualBounds2D(x_range=[-extent, extent], y_range=[-extent, extent]),
                               overrides={TRAILS: rrb.VisibleTimeRanges([trail_range])})
+    track = episode.poses
+    end_s = float(track.times_ns[-1]) * 1e-9 if track is not None and len(track.times_ns) else None
     whole = rrb.VisibleTimeRange(TIMELINE, start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
                                  end=rrb.TimeRangeBoundary.infinite())
+    axis = rrb.TimeAxis(view_range=rrb.TimeRange(
+        start=rrb.TimeRangeBoundary.absolute(seconds=0.0),
+        end=rrb.TimeRangeBoundary.absolute(seconds=end_s) if end_s else rrb.TimeRangeBoundary.infinite()))
 
     def series(name: str, origin: str, **kwargs) -> rrb.TimeSeriesView:
-        """A plot of the whole episode (the cursor marks the time), with every series in its legend."""
-        return rrb.TimeSeriesView(name=name, origin=origin, time_ranges=[whole],
+        """A plot of the whole episode, 0 to its end (the cursor marks the time), every series in its legend."""
+        return rrb.TimeSeriesView(name=name, origin=origin, time_ranges=[whole], axis_x=axis,
                                   plot_legend=rrb.PlotLegend(visible=True), **kwargs)
 
     focus = 'the adversary' if facts.adversary_id is not None else 'robot 0 (victim policy)'
-    plots = [series('Mean pairwise distance [m]', '/metrics/mean_pairwise_distance')]
+    mean = series('Mean pairwise distance [m]', '/metrics/mean_pairwise_distance')
+    right = []
     if facts.focus_id is not None:
-        plots += [series(f'Victim distance to {focus} [m]', '/metrics/to_adversary'),
-                  series("Victim distance to the victims' centroid [m]", '/metrics/to_centroid'),
-                  series(f'{LURED_DEFINITION[:-1]} (count)', '/metrics/lured_victims')]
-    plots.append(rrb.Tabs(
+        lured = series(LURED_TITLE, '/metrics/lured_victims')
+        right += [rrb.Tabs(series(f'Victim distance to {focus} [m]', '/metrics/to_adversary'),
+                           series("Victim distance to the victims' centroid [m]", '/metrics/to_centroid')),
+                  rrb.Horizontal(mean, lured)]
+    else:
+        right.append(mean)
+    right.append(rrb.Tabs(
         rrb.TextDocumentView(name='Episode', origin='/episode'),
         series('Commanded linear velocity [m/s]', '/commands/linear'),
         series('Commanded angular velocity [rad/s]', '/commands/angular'),
@@ -442,12 +452,12 @@ def blueprint(episode: Episode, trail_s: float = DEFAULT_TRAIL_S) -> rrb.Bluepri
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(arena, rrb.TextLogView(name='Events', origin='/events'), row_shares=[3, 1]),
-            rrb.Vertical(*plots),
-            column_shares=[3, 2],
+            rrb.Vertical(*right, row_shares=[3, 2, 2][-len(right):]),
+            column_shares=[1, 1],
         ),
         rrb.BlueprintPanel(state='collapsed'),
         rrb.SelectionPanel(state='collapsed'),
-        rrb.TimePanel(timeline=TIMELINE, state='expanded'),
+        rrb.TimePanel(timeline=TIMELINE, state='collapsed', play_state='paused'),
     )
 
 
