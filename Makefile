@@ -2,7 +2,7 @@
 SHELL := /bin/bash
 RUN := tools/shell
 
-.PHONY: setup demo test lint bench bench-ros shell
+.PHONY: setup demo test lint bench bench-ros bench-train shell
 
 setup:
 	tools/setup_env.sh
@@ -18,6 +18,9 @@ lint:
 
 bench:
 	$(RUN) python tests/benchmarks/bench_sim.py
+
+bench-train:  # ARGS: e.g. --iterations 2 --methods ami gleave --profile ami
+	$(RUN) python tests/benchmarks/bench_train.py $(ARGS)
 
 bench-ros:  # ARGS: swarm sizes of the real-time runs (default 10 30 50)
 	$(RUN) python tests/benchmarks/bench_ros_graph.py $(ARGS)
