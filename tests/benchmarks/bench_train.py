@@ -76,7 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f'bare RendezvousEnv, {ARENAS} arenas: {bare[2]:,.0f} env-steps/s with 2 workers, '
           f'{bare[1]:,.0f} with 1 (random actions, no networks)')
     header = (f'{"run":8}{"end to end":>14}{"rollout":>12}{"update [s/it]":>15}{"bare env (2 w)":>16}'
-              f'{"rollout / bare":>16}{"target":>10}')
+              f'{"rollout / bare":>16}   target')
     lines = [header]
     with tempfile.TemporaryDirectory(prefix='bench_train_') as tmp:
         for name in args.methods:
@@ -89,7 +89,7 @@ def main(argv: list[str] | None = None) -> int:
             lines.append(f'{name:8}{end_to_end:>14,.0f}{rollout_rate.mean():>12,.0f}'
                          f'{(iteration_s - rollout_s).mean():>15.1f}{bare[2]:>16,.0f}'
                          f'{rollout_rate.mean() / bare[2]:>16.2f}'
-                         f'{(f"{target:,}" + (" met" if end_to_end >= target else " not met")) if target else "—":>10}')
+                         f'   {(f"{target:,}" + (" met" if end_to_end >= target else " not met")) if target else "—"}')
             print(lines[-1], flush=True)
         if args.profile:
             profiler = cProfile.Profile()
