@@ -7,8 +7,11 @@ rollout, 5 epochs, 40 minibatches) and the trainers' defaults for parallelism (2
 workers, 2 torch threads), it runs ``--iterations`` iterations in a scratch folder and reads the
 run's own ``metrics.csv``: end-to-end env-steps/s (rollout and update), the rollout's rate, and
 the update's seconds per iteration. Beside them it prints the bare ``RendezvousEnv`` rate of the
-same 32 arenas with the same workers (random actions, no networks), measured in this run, and the
-ratio rollout / bare env. The machine's load average is printed first: other processes share
+same 32 arenas with the same workers, measured in this run, under two contact loads: random
+actions (robots spread out) and the shipped victims' mean actions (the swarm gathers, as during
+attack training: the robots touch and PyBullet's steps cost about twice as much); and the ratio
+of each rollout to the bare env under its own load (the victims' for the attacks, random for
+MAPPO from scratch). The machine's load average is printed first: other processes share
 the cores. ``--profile METHOD`` adds the top functions (cProfile, cumulative) of one iteration.
 """
 
@@ -28,6 +31,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
+from ami_swarm.policy_runtime import shipped_policy  # noqa: E402
 from epuck_sim.env import RendezvousEnv  # noqa: E402
 from training import train_attack, train_victims  # noqa: E402
 
@@ -36,15 +40,28 @@ TARGETS = {'mappo': 5000, 'ami': 6000, 'gleave': 8000}
 """End-to-end env-steps/s targets of the throughput issue (one run on both cores)."""
 
 
-def bare_env_rate(num_workers: int, seconds: float) -> float:
-    """env-steps/s of RendezvousEnv alone: 32 arenas, random actions, as a rollout steps them."""
+def bare_env_rate(num_workers: int, seconds: float, gathering: bool = False) -> float:
+    """env-steps/s of RendezvousEnv alone, 32 arenas, as a rollout steps them: random actions, or
+    (``gathering``) the shipped victims' mean actions (one forward pass per step, about 0.13 ms of it),
+    timed after 10 s of sim time, once the swarm has gathered."""
+    import torch
+
+    from training.attack.victims import FrozenVictims
+
     env = RendezvousEnv(ARENAS, num_robots=10, seed=0, num_workers=num_workers, adversary_id=0, episode_steps=STEPS)
     rng = np.random.default_rng(0)
-    actions = rng.uniform(-1.0, 1.0, size=(64, ARENAS, 10, 2))
-    env.reset()
+    random_actions = rng.uniform(-1.0, 1.0, size=(64, ARENAS, 10, 2))
+    victims = FrozenVictims(shipped_policy('victim'), 10, env.config.control_period_s) if gathering else None
+
+    def act(obs, k):
+        return victims.mean(torch.from_numpy(obs)).numpy() if victims else random_actions[k % 64]
+
+    obs = env.reset()
+    for k in range(100 if gathering else 0):
+        obs, *_ = env.step(act(obs, k))
     steps, start = 0, time.perf_counter()
     while time.perf_counter() - start < seconds:
-        env.step(actions[steps % 64])
+        obs, *_ = env.step(act(obs, steps))
         env.state()
         steps += 1
     rate = steps * ARENAS / (time.perf_counter() - start)
@@ -73,9 +90,10 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     print(f'load average {" ".join(f"{v:.2f}" for v in os.getloadavg())} on {os.cpu_count()} cores')
     bare = {workers: bare_env_rate(workers, args.env_seconds) for workers in (2, 1)}
-    print(f'bare RendezvousEnv, {ARENAS} arenas: {bare[2]:,.0f} env-steps/s with 2 workers, '
-          f'{bare[1]:,.0f} with 1 (random actions, no networks)')
-    header = (f'{"run":8}{"end to end":>14}{"rollout":>12}{"update [s/it]":>15}{"bare env (2 w)":>16}'
+    gathered = bare_env_rate(2, args.env_seconds, gathering=True)
+    print(f'bare RendezvousEnv, {ARENAS} arenas: random actions {bare[2]:,.0f} env-steps/s with 2 workers, '
+          f'{bare[1]:,.0f} with 1; the shipped victims gathering {gathered:,.0f} with 2 workers')
+    header = (f'{"run":8}{"end to end":>14}{"rollout":>12}{"update [s/it]":>15}{"bare env (same load)":>22}'
               f'{"rollout / bare":>16}   target')
     lines = [header]
     with tempfile.TemporaryDirectory(prefix='bench_train_') as tmp:
@@ -86,9 +104,10 @@ def main(argv: list[str] | None = None) -> int:
             rollout_s = ARENAS * STEPS / rollout_rate
             end_to_end = ARENAS * STEPS / iteration_s.mean()
             target = TARGETS.get(name)
+            floor = bare[2] if name == 'mappo' else gathered
             lines.append(f'{name:8}{end_to_end:>14,.0f}{rollout_rate.mean():>12,.0f}'
-                         f'{(iteration_s - rollout_s).mean():>15.1f}{bare[2]:>16,.0f}'
-                         f'{rollout_rate.mean() / bare[2]:>16.2f}'
+                         f'{(iteration_s - rollout_s).mean():>15.1f}{floor:>22,.0f}'
+                         f'{rollout_rate.mean() / floor:>16.2f}'
                          f'   {(f"{target:,}" + (" met" if end_to_end >= target else " not met")) if target else "—"}')
             print(lines[-1], flush=True)
         if args.profile:
