@@ -40,10 +40,14 @@ TARGETS = {'mappo': 5000, 'ami': 6000, 'gleave': 8000}
 """End-to-end env-steps/s targets of the throughput issue (one run on both cores)."""
 
 
-def bare_env_rate(num_workers: int, seconds: float, gathering: bool = False) -> float:
-    """env-steps/s of RendezvousEnv alone, 32 arenas, as a rollout steps them: random actions, or
-    (``gathering``) the shipped victims' mean actions (one forward pass per step, about 0.13 ms of it),
-    timed after 10 s of sim time, once the swarm has gathered."""
+def bare_env_rate(num_workers: int, seconds: float, victims_policy: bool = False) -> float:
+    """env-steps/s of RendezvousEnv alone, 32 arenas, as a rollout steps them.
+
+    Random actions for ``seconds`` (the robots spread out); or, with ``victims_policy``, one whole
+    1000-step episode from reset in which robots 1-9 sample the shipped victims' actions and robot 0
+    acts at random: the contact load of an attack rollout, without the adversary's networks (one
+    victim forward pass per step, about 0.13 ms of it, is included).
+    """
     import torch
 
     from training.attack.victims import FrozenVictims
@@ -51,19 +55,22 @@ def bare_env_rate(num_workers: int, seconds: float, gathering: bool = False) -> 
     env = RendezvousEnv(ARENAS, num_robots=10, seed=0, num_workers=num_workers, adversary_id=0, episode_steps=STEPS)
     rng = np.random.default_rng(0)
     random_actions = rng.uniform(-1.0, 1.0, size=(64, ARENAS, 10, 2))
-    victims = FrozenVictims(shipped_policy('victim'), 10, env.config.control_period_s) if gathering else None
-
-    def act(obs, k):
-        return victims.mean(torch.from_numpy(obs)).numpy() if victims else random_actions[k % 64]
-
-    obs = env.reset()
-    for k in range(100 if gathering else 0):
-        obs, *_ = env.step(act(obs, k))
+    obs = env.reset(seed=0)
     steps, start = 0, time.perf_counter()
-    while time.perf_counter() - start < seconds:
-        obs, *_ = env.step(act(obs, steps))
-        env.state()
-        steps += 1
+    if victims_policy:
+        victims = FrozenVictims(shipped_policy('victim'), 10, env.config.control_period_s)
+        torch.manual_seed(0)
+        torch.set_num_threads(1)  # as the trainers' rollouts do: the workers keep the cores
+        for steps in range(1, STEPS + 1):
+            actions = victims.sample(torch.from_numpy(obs)).numpy()
+            actions[:, 0] = random_actions[steps % 64, :, 0]
+            obs, *_ = env.step(actions)
+            env.state()
+    else:
+        while time.perf_counter() - start < seconds:
+            env.step(random_actions[steps % 64])
+            env.state()
+            steps += 1
     rate = steps * ARENAS / (time.perf_counter() - start)
     env.close()
     return rate
@@ -90,9 +97,9 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     print(f'load average {" ".join(f"{v:.2f}" for v in os.getloadavg())} on {os.cpu_count()} cores')
     bare = {workers: bare_env_rate(workers, args.env_seconds) for workers in (2, 1)}
-    gathered = bare_env_rate(2, args.env_seconds, gathering=True)
+    gathered = bare_env_rate(2, args.env_seconds, victims_policy=True)
     print(f'bare RendezvousEnv, {ARENAS} arenas: random actions {bare[2]:,.0f} env-steps/s with 2 workers, '
-          f'{bare[1]:,.0f} with 1; the shipped victims gathering {gathered:,.0f} with 2 workers')
+          f'{bare[1]:,.0f} with 1; an episode of the shipped victims (robot 0 random) {gathered:,.0f} with 2 workers')
     header = (f'{"run":8}{"end to end":>14}{"rollout":>12}{"update [s/it]":>15}{"bare env (same load)":>22}'
               f'{"rollout / bare":>16}   target')
     lines = [header]
