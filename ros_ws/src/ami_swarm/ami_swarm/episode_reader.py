@@ -44,7 +44,7 @@ from mcap_ros2.decoder import DecoderFactory
 from epuck_sim.robot import EPUCK2
 from epuck_sim.ros_common import decode_pose_array, poses_from_msg
 from epuck_sim.task import TaskConfig
-from epuck_sim.geometry import yaw_from_quaternions
+from epuck_sim.geometry import planar_poses
 
 log = logging.getLogger(__name__)
 
@@ -93,14 +93,6 @@ class EpisodeFacts:
     def victim_ids(self) -> list[int]:
         return [i for i in range(self.num_robots) if i != self.adversary_id]
 
-    def task_config(self) -> TaskConfig | None:
-        """The task these facts describe, for :mod:`epuck_sim.task` metrics; None if invalid."""
-        try:
-            return TaskConfig(num_robots=self.num_robots, adversary_id=self.adversary_id,
-                              arena_size_m=self.arena_size_m, control_period_s=self.control_period_s)
-        except ValueError:
-            return None
-
     @property
     def focus_id(self) -> int | None:
         """The robot the attack is about: the adversary, or robot 0 (running the victim policy) in a clean
@@ -110,7 +102,8 @@ class EpisodeFacts:
         return 0 if self.num_robots >= 3 else None
 
     def focus_task(self) -> TaskConfig | None:
-        """:meth:`task_config` with :attr:`focus_id` as the adversary (the metrics of a clean run about robot 0)."""
+        """The task these facts describe, with :attr:`focus_id` as the adversary, for :mod:`epuck_sim.task`
+        metrics (a clean run's are about robot 0); None if invalid."""
         try:
             return TaskConfig(num_robots=self.num_robots, adversary_id=self.focus_id,
                               arena_size_m=self.arena_size_m, control_period_s=self.control_period_s)
@@ -256,11 +249,6 @@ def _twist_cdr(data: bytes) -> np.ndarray | None:
         return None
     values = struct.unpack_from('<6d', data, 4)
     return np.array([values[0], values[5]])
-
-
-def _pose_rows(rows: np.ndarray) -> np.ndarray:
-    """(..., 7) position + quaternion rows -> (..., 3) x [m], y [m], yaw [rad]."""
-    return np.concatenate([rows[..., :2], yaw_from_quaternions(rows[..., 3:7])[..., None]], axis=-1)
 
 
 def _pose_array_msg(msg) -> tuple[int, np.ndarray]:
@@ -552,7 +540,7 @@ def _merge_robot_poses(per_robot: dict[int, list[tuple[int, np.ndarray]]], num_r
     for i, frames in per_robot.items():
         stamps = np.array([t for t, _ in frames], dtype=np.int64)
         rows[np.searchsorted(times, stamps), i] = np.array([row for _, row in frames])
-    return PoseTrack(times, _pose_rows(rows))
+    return PoseTrack(times, planar_poses(rows)[0])
 
 
 ADVERSARY_LOG = re.compile(r'robot (\d+): adversary policy \S+ \(([a-z0-9_]+),')

@@ -40,7 +40,7 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profi
 from rclpy.serialization import deserialize_message
 from rclpy.signals import SignalHandlerOptions
 
-from epuck_sim.geometry import yaw_from_quaternions
+from epuck_sim.geometry import planar_poses
 
 POSE_QOS = qos_profile_sensor_data
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
@@ -142,21 +142,11 @@ def tracked_poses_from_msg(poses: Sequence[Pose]) -> tuple[np.ndarray, np.ndarra
     """
     rows = [(p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z,
              p.orientation.w) for p in poses]
-    return _planar(np.array(rows, dtype=np.float64).reshape(-1, _POSE_DOUBLES))
+    return planar_poses(np.array(rows, dtype=np.float64).reshape(-1, _POSE_DOUBLES))
 
 
 _CDR_LE = b'\x00\x01'
 _POSE_DOUBLES = 7  # position x, y, z, orientation x, y, z, w
-
-
-def _planar(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(N, 7) position + quaternion rows -> ((N, 3) x, y, yaw; (N,) quaternion norms)."""
-    poses = np.empty((len(rows), 3))
-    poses[:, :2] = rows[:, :2]
-    with np.errstate(over='ignore', invalid='ignore'):
-        poses[:, 2] = yaw_from_quaternions(rows[:, 3:])
-        norms = np.linalg.norm(rows[:, 3:], axis=1)
-    return poses, norms
 
 
 def decode_pose_array(data: bytes) -> tuple[float, np.ndarray, np.ndarray]:
@@ -180,7 +170,7 @@ def decode_pose_array(data: bytes) -> tuple[float, np.ndarray, np.ndarray]:
     if count and 4 + offset + count * _POSE_DOUBLES * 8 > len(data):
         raise ValueError(f'truncated PoseArray ({count} poses announced, {len(data)} bytes)')
     rows = np.frombuffer(data, dtype='<f8', count=count * _POSE_DOUBLES, offset=min(4 + offset, len(data)))
-    return (sec * 10**9 + nanosec) * 1e-9, *_planar(rows.reshape(count, _POSE_DOUBLES))
+    return (sec * 10**9 + nanosec) * 1e-9, *planar_poses(rows.reshape(count, _POSE_DOUBLES))
 
 
 def fill_pose(pose: Pose, x: float, y: float, yaw: float) -> Pose:
