@@ -144,7 +144,7 @@ class Recorder(Node):
         self.stats: dict[str, TopicStats] = {}
         self.subscriptions_by_topic: dict[str, tuple] = {}  # topic -> (subscription, qos, topic index)
         self.finished, self.exit_code = False, 0
-        self.failed_writer: bag.BagWriter | None = None  # the writer a write error stopped
+        self.storage_failed = False  # a write error stopped the recording; the bag is left for bag_repair
         self.bag_path = Path(bag_path)
         try:
             self.writer = bag.BagWriter(Path(bag_path), compression, chunk_size, max_size, round(max_duration * 1e9))
@@ -162,7 +162,7 @@ class Recorder(Node):
                                f'({compression}, {"sim" if self.use_sim_time else "system"} time)')
 
     def _flush(self) -> None:
-        if self.writer is not None:
+        if not self.storage_failed:
             self._storing(self.writer.flush)
 
     def _storing(self, operation, *args) -> bool:
@@ -175,13 +175,11 @@ class Recorder(Node):
             return False
 
     def _storage_failed(self, error: OSError) -> None:
-        if self.exit_code:
+        if self.storage_failed:
             return
-        self.exit_code, self.finished = 1, True
+        self.storage_failed, self.exit_code, self.finished = True, 1, True
         self.get_logger().error(f'cannot write the bag {self.bag_path}: {error.strerror or error} (disk full?); '
                                 f'recording stopped. Recover it with: ros2 run ami_swarm bag_repair {self.bag_path}')
-        writer, self.writer = self.writer, None
-        self.failed_writer = writer
 
     def _stop(self, signum, frame) -> None:
         """SIGINT / SIGTERM: end the spin after the current callback; destroy_node closes the bag."""
@@ -263,7 +261,7 @@ class Recorder(Node):
 
     def _write(self, index: int, stats: TopicStats, data: bytes, info: dict, has_header: bool, robot_id) -> None:
         stats.received += 1
-        if self.writer is None:
+        if self.storage_failed:
             return
         stats.count_sequence(info.get('publication_sequence_number'))
         if self.use_sim_time:
@@ -286,21 +284,17 @@ class Recorder(Node):
             self.get_logger().warn(f'/robot_{robot_id}/policy_metadata is not a JSON object; not an episode fact')
             return
         self.policies[robot_id] = entry
-        if self.writer is not None:
+        if not self.storage_failed:
             self._storing(self.writer.set_episode, bag.episode_record(self.facts, self.policies, self.config))
 
     def close(self) -> None:
         """Close the bag, log and save the per-topic counts (idempotent; after a write error the
         file is closed unfinished, for ``bag_repair``)."""
-        if getattr(self, 'writer', None) is not None:
-            writer, self.writer = self.writer, None
-            if not self._storing(writer.close):
-                writer.abort()
-        elif getattr(self, 'failed_writer', None) is not None:
-            self.failed_writer.abort()
-        else:
+        if getattr(self, 'writer', None) is None:
             return
-        self.failed_writer = None
+        writer, self.writer = self.writer, None
+        if self.storage_failed or not self._storing(writer.close):
+            writer.abort()
         summary = {topic: {k: v for k, v in asdict(s).items() if k != 'last_sequence'} for topic, s in self.stats.items()}
         try:
             (self.bag_path / STATS_FILE).write_text(json.dumps(summary, indent=2, sort_keys=True), encoding='utf-8')
