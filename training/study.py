@@ -66,8 +66,7 @@ def run(methods: list[str], seeds: list[int], results: Path, extra: list[str], t
 
 def clean_reference(results: Path, victims: Path, episodes: int, eval_seed: int) -> Path:
     """The no-attack reference: robot 0 runs the victim policy, evaluated exactly like an attack."""
-    policy = evaluate.make_controller(str(victims), TaskConfig(adversary_id=None))
-    return _reference(results, 'clean', victims, lambda obs0: policy(obs0), episodes, eval_seed)
+    return _reference(results, 'clean', victims, None, episodes, eval_seed)
 
 
 def scripted_reference(results: Path, method: str, victims: Path, episodes: int, eval_seed: int) -> Path:
@@ -77,8 +76,9 @@ def scripted_reference(results: Path, method: str, victims: Path, episodes: int,
 
 
 def _reference(results: Path, name: str, victims: Path, adversary, episodes: int, eval_seed: int) -> Path:
+    """Evaluate robot 0's ``adversary`` (None: the victim policy) against the victims, written as ``<name>_seed0.json``."""
     policy = evaluate.make_controller(str(victims), TaskConfig(adversary_id=None))
-    metrics = evaluate.run_episodes(policy, episodes, eval_seed, adversary=adversary)
+    metrics = evaluate.run_episodes(policy, episodes, eval_seed, adversary=adversary or (lambda obs0: policy(obs0)))
     path = results / f'{name}_seed0.json'
     results.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({

@@ -203,14 +203,15 @@ def sim_reference(method: str, seeds: list[int], steps: int, condition: Conditio
     """
     config = TaskConfig(episode_steps=steps)
     victim_policy = load_policy(victims or shipped_policy('victim'), num_robots=config.num_robots, role='victim')
+    scripted = method in SCRIPTED_ATTACKS and adversary is None
+    learned = None if method == CLEAN or scripted else load_policy(
+        adversary or shipped_policy(f'adversary_{method}'), num_robots=config.num_robots, role='adversary')
+
     def attacker():
-        """robot 0's controller for one episode (a scripted attack starts each episode afresh)."""
+        """Robot 0's controller for one episode (a scripted attack starts each episode afresh)."""
         if method == CLEAN:
             return victim_policy.act
-        if method in SCRIPTED_ATTACKS and adversary is None:
-            return ScriptedAttack(method, config)
-        return load_policy(adversary or shipped_policy(f'adversary_{method}'), num_robots=config.num_robots,
-                           role='adversary').act
+        return ScriptedAttack(method, config) if scripted else learned.act
 
     rows = [run_episodes(victim_policy.act, 1, seed, adversary=attacker(), num_workers=1, progress=False,
                          episode_steps=steps, **condition.task_options(config.control_period_s)) for seed in seeds]
