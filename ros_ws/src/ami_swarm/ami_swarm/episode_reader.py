@@ -90,16 +90,17 @@ class EpisodeFacts:
     """False when the bag has no ``ami_swarm.episode`` record and the values are defaults."""
 
     @property
-    def victim_ids(self) -> list[int]:
-        return [i for i in range(self.num_robots) if i != self.adversary_id]
-
-    @property
     def focus_id(self) -> int | None:
         """The robot the attack is about: the adversary, or robot 0 (running the victim policy) in a clean
         run, so that attack and clean recordings have the same panels; None for a swarm of fewer than 3."""
         if self.adversary_id is not None:
             return self.adversary_id
         return 0 if self.num_robots >= 3 else None
+
+    @property
+    def victim_ids(self) -> list[int]:
+        """Every robot but :attr:`focus_id` (in a clean run, every robot but robot 0)."""
+        return [i for i in range(self.num_robots) if i != self.focus_id]
 
     def focus_task(self) -> TaskConfig | None:
         """The task these facts describe, with :attr:`focus_id` as the adversary, for :mod:`epuck_sim.task`

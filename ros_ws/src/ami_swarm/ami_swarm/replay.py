@@ -248,7 +248,7 @@ def _log_world(send: _Sender, episode: Episode) -> None:
 
 def _log_centroid(send: _Sender, track: PoseTrack, facts, radius: float) -> None:
     """The victims' centroid (the robots other than the adversary, or robot 0 of a clean run) at every frame."""
-    victims = [i for i in range(facts.num_robots) if i != facts.focus_id]
+    victims = facts.victim_ids
     poses = track.filled()
     ok = np.all(np.isfinite(poses[:, victims, 0]), axis=1)
     if len(victims) < 2 or not ok.any():
@@ -284,8 +284,7 @@ def _log_metrics(send: _Sender, episode: Episode) -> None:
     times, poses = track.times_ns[valid], poses[valid]
     if len(times) == 0:
         return
-    focus = facts.focus_id
-    victims = [i for i in range(facts.num_robots) if i != focus]
+    focus, victims = facts.focus_id, facts.victim_ids
     colors = robot_colors(facts.num_robots, focus)
     if facts.num_robots >= 2:
         send.scalars('/metrics/mean_pairwise_distance/all', times, mean_pairwise_distance(poses), 'all robots', (60, 60, 60))
