@@ -192,3 +192,65 @@ def test_scripted_controller_gathers_dynamic():
     start, end = gather('dynamic', 1, 150, 0)
     assert start[0] > 0.4
     assert end[0] < 0.2, f'mean pairwise distance after 150 steps: {end}'
+
+
+def _victims_gathering(separate: bool) -> np.ndarray:
+    """Minimum centre distance per arena and frame after the first 10 s of the shipped victims gathering."""
+    from ami_swarm.policy_runtime import load_policy, shipped_policy
+
+    victim = load_policy(shipped_policy('victim'))
+    minima = []
+    with RendezvousEnv(4, seed=5, auto_reset=False, backend_options={'separate': separate}) as env:
+        obs = env.reset()
+        for step in range(400):
+            obs, _, _, _ = env.step(victim.act(obs.reshape(-1, env.obs_dim)).reshape(4, 10, 2))
+            if step >= 100:
+                minima.append((pairwise_distances(env.poses()) + 10.0 * np.eye(10)).min(axis=(-2, -1)))
+    return np.concatenate(minima)
+
+
+def test_gathered_victims_do_not_interpenetrate():
+    # Regression: PyBullet's solver alone left the final cluster 3 mm inside each other (median
+    # minimum centre distance 0.0711 m of 0.074, >= 0.073 m in 0.1 % of frames); the projection
+    # after each control period gives 0.0738 m in every frame.
+    projected = _victims_gathering(separate=True)
+    assert np.mean(projected >= 0.073) >= 0.99, f'median minimum distance {np.median(projected):.4f} m'
+    solver_only = _victims_gathering(separate=False)
+    assert np.mean(solver_only >= 0.073) < 0.5, 'the fixture no longer presses the robots together'
+
+
+def test_separate_discs_pushes_overlaps_apart_and_leaves_the_rest():
+    from epuck_sim.world import separate_discs
+
+    limit = HALF - RADIUS
+    free = np.array([[[0.0, 0.0], [0.2, 0.0], [-0.3, 0.4]]])
+    assert np.array_equal(separate_discs(free, RADIUS, limit), free)
+    pile = np.array([[[0.0, 0.0], [0.05, 0.0], [0.0, 0.05], [0.0, 0.0]],  # two coincident
+                     [[limit, 0.0], [limit - 0.03, 0.0], [-0.5, -0.5], [0.5, 0.5]]])  # pushed against a wall
+    out = separate_discs(pile, RADIUS, limit)
+    distance = pairwise_distances(out) + np.eye(4)
+    assert distance.min() >= 2.0 * RADIUS - 2.5e-4
+    assert np.abs(out).max() <= limit
+    assert np.array_equal(out[1, 2:], pile[1, 2:]), 'robots clear of the pile moved'
+    alone = separate_discs(pile[1:], RADIUS, limit)
+    assert np.array_equal(alone[0], out[1]), "a world's result depends on another world"
+    before = free.copy()
+    separate_discs(free, RADIUS, limit)
+    assert np.array_equal(free, before)
+
+
+def test_projection_leaves_free_motion_untouched():
+    """Robots that never touch drive the same trajectory with and without the projection, bit for bit."""
+    starts = np.array([[[-0.4, -0.4, 0.0], [0.4, 0.0, math.pi / 2], [-0.3, 0.4, -2.5]]])
+    wheels = command_wheel_speeds(np.array([[[0.8, 0.3], [0.5, -0.2], [0.6, 0.1]]]))
+    runs = []
+    for separate in (True, False):
+        worlds = make_worlds('kinematic', 1, 3, 1.5, 0.1, separate=separate)
+        try:
+            worlds.reset(starts)
+            runs.append(np.stack([worlds.step(wheels) for _ in range(20)]))
+        finally:
+            worlds.close()
+    assert np.array_equal(runs[0], runs[1])
+    with pytest.raises(ValueError, match='separate'):
+        make_worlds('kinematic', 1, 3, 1.5, 0.1, separate='yes')

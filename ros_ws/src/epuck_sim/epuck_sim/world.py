@@ -113,6 +113,12 @@ class KinematicWorlds(ArenaWorlds):
     under about 7 mm in pile-ups at full speed (one substep: about 24 mm); the contact ERP is
     raised so a robot pushed into a wall is pushed back out within a step. Bodies are kept
     planar (z, roll and pitch are reset whenever contacts disturb them).
+
+    PyBullet's velocity-level solver leaves robots that keep pushing into a pile (the victims'
+    final cluster) about 3 mm inside each other, as no real e-puck can be. So after the physics of
+    each control period the overlaps that remain are projected out (:func:`separate_discs`) and
+    only the bodies that moved are written back; free motion is untouched. ``separate=False``
+    gives the solver's result alone (the physics before 2026-12-16).
     """
 
     backend = 'kinematic'
@@ -120,11 +126,17 @@ class KinematicWorlds(ArenaWorlds):
     CONTACT_ERP = 0.8
     SOLVER_ITERATIONS = 10
 
-    def __init__(self, num_worlds, num_robots, arena_size_m, control_period_s, robot=EPUCK2, substeps: int = 2):
+    def __init__(
+        self, num_worlds, num_robots, arena_size_m, control_period_s, robot=EPUCK2, substeps: int = 2,
+        separate: bool = True,
+    ):
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
             raise ValueError(f'kinematic substeps must be an integer >= 1, got {substeps!r}')
+        if not isinstance(separate, bool):
+            raise ValueError(f'kinematic separate must be true or false, got {separate!r}')
         super().__init__(num_worlds, num_robots, arena_size_m, control_period_s, robot)
         self.substeps = substeps
+        self.separate = separate
         self.dt = control_period_s / substeps
         self.height = robot.ground_clearance_m + 0.5 * robot.body_height_m
         mass = robot.body_mass_kg + 2.0 * robot.wheel_mass_kg
@@ -169,25 +181,58 @@ class KinematicWorlds(ArenaWorlds):
                     reset_velocity(body, (vx, vy, 0.0), (0.0, 0.0, wz), physicsClientId=client)
                 step_simulation(physicsClientId=client)
             yaw = yaw + 2.0 * half_turn  # poses are read once per control period
-        poses = self._read_planar()
+        positions, quaternions = self._read_states()
+        poses = np.concatenate([positions[..., :2], yaw_from_quaternions(quaternions)[..., None]], axis=-1)
+        rewrite = (np.abs(positions[..., 2] - self.height) > self.PLANAR_TOLERANCE) | (
+            np.abs(quaternions[..., :2]).max(axis=-1) > self.PLANAR_TOLERANCE
+        )
+        if self.separate:
+            separated = separate_discs(poses[..., :2], self.robot.body_radius_m, 0.5 * self.arena_size_m - self.robot.body_radius_m)
+            rewrite |= np.abs(separated - poses[..., :2]).max(axis=-1) > 0.0
+            poses[..., :2] = separated
+        self._write_planar(poses, rewrite)
         self._yaw = poses[..., 2]
         return poses
 
-    def _read_planar(self) -> np.ndarray:
-        positions, quaternions = self._read_states()
-        yaw = yaw_from_quaternions(quaternions)
-        tilted = (np.abs(positions[..., 2] - self.height) > self.PLANAR_TOLERANCE) | (
-            np.abs(quaternions[..., :2]).max(axis=-1) > self.PLANAR_TOLERANCE
-        )
-        for world, index in np.argwhere(tilted).tolist():
-            half = 0.5 * float(yaw[world, index])
-            pybullet.resetBasePositionAndOrientation(
-                self.bodies[world][index],
-                (float(positions[world, index, 0]), float(positions[world, index, 1]), self.height),
-                (0.0, 0.0, math.sin(half), math.cos(half)),
+    def _write_planar(self, poses: np.ndarray, which: np.ndarray) -> None:
+        """Put the ``which`` (W, N) robots back at ``poses`` (W, N, 3), upright at their driving height."""
+        reset_pose = pybullet.resetBasePositionAndOrientation
+        for world, index in np.argwhere(which).tolist():
+            x, y, yaw = poses[world, index].tolist()
+            reset_pose(
+                self.bodies[world][index], (x, y, self.height), (0.0, 0.0, math.sin(0.5 * yaw), math.cos(0.5 * yaw)),
                 physicsClientId=self.clients[world],
             )
-        return np.concatenate([positions[..., :2], yaw[..., None]], axis=-1)
+
+
+def separate_discs(
+    positions: np.ndarray, radius_m: float, limit_m: float, iterations: int = 16, tolerance_m: float = 2e-4,
+) -> np.ndarray:
+    """Positions (W, N, 2) [m] with overlapping discs of ``radius_m`` pushed apart, kept in ``|x|, |y| <= limit_m``.
+
+    Each iteration moves both discs of every pair that overlaps by more than ``tolerance_m`` half
+    the overlap apart along their centre line, all pairs at once, then clamps to the walls, until
+    no such pair is left (at most ``iterations`` times). Coincident centres are split along x,
+    lower index to -x. Each world's result depends on that world alone.
+    """
+    positions = np.clip(np.array(positions, dtype=float), -limit_m, limit_m)
+    num = positions.shape[-2]
+    contact = 2.0 * radius_m
+    apart = 1e9 * np.eye(num)
+    split = np.sign(np.arange(num)[:, None] - np.arange(num)[None, :]).astype(float)
+    for _ in range(iterations):
+        offsets = positions[..., :, None, :] - positions[..., None, :, :]
+        distances = np.sqrt(np.einsum('...k,...k->...', offsets, offsets)) + apart
+        overlapping = distances < contact - tolerance_m
+        if not overlapping.any():
+            break
+        coincident = distances < 1e-12
+        if coincident.any():
+            offsets[..., 0] = np.where(coincident, split * 1e-12, offsets[..., 0])
+            distances = np.where(coincident, 1e-12, distances)
+        scale = np.where(overlapping, 0.5 * (contact - distances) / distances, 0.0)
+        positions = np.clip(positions + np.einsum('...ij,...ijk->...ik', scale, offsets), -limit_m, limit_m)
+    return positions
 
 
 class DynamicWorlds(ArenaWorlds):
