@@ -21,10 +21,10 @@ from training.export import export_policy
 from training.networks import GaussianActor
 
 
-def make_artifacts(folder: Path, num_robots: int, seed: int = 0) -> tuple[Path, Path]:
-    """Small victim and adversary artifacts (random actors with a visible gain)."""
+def make_artifacts(folder: Path, num_robots: int, seed: int = 0, **task_options) -> tuple[Path, Path]:
+    """Small victim and adversary artifacts (random actors with a visible gain) on a task with ``task_options``."""
     torch.manual_seed(seed)
-    task = TaskConfig(num_robots=num_robots, adversary_id=0)
+    task = TaskConfig(num_robots=num_robots, adversary_id=0, **task_options)
     paths = []
     for role, method in (('victim', 'mappo'), ('adversary', 'ami')):
         actor = GaussianActor(task.obs_dim, 2, hidden_dim=16, gain=1.0)

@@ -256,3 +256,95 @@ def test_the_per_draw_influence_spreads_only_when_the_adversary_moves_the_victim
         assert torch.allclose(per_draw.mean(dim=0), expected)
         spread[name] = float(per_draw.std(dim=0).mean())
     assert spread['ignores'] == 0.0 and spread['follows'] > 0.1
+
+
+def _ami_fixture(**options):
+    """An AMI method on a 3-robot task (comm radius 0.5 m) whose p_phi means copy the adversary's
+    action, and a one-step rollout: victim 1 is 0.3 m from the adversary, victim 2 1.0 m away."""
+    import numpy as np
+
+    from epuck_sim.task import global_state
+    from training.agent import PPOAgent
+    from training.attack.methods import AMI, Rollout
+    from training.ppo import PPOConfig
+
+    task = TaskConfig(num_robots=3, comm_radius_m=0.5)
+    poses = np.array([[[0.0, 0.0, 0.0], [0.3, 0.0, 0.0], [0.0, 1.0, 0.0]]])
+    state = torch.from_numpy(global_state(poses, np.zeros((1, 3, 2)), np.zeros(1), task))[None]
+    agent = PPOAgent(task.obs_dim, task.state_dim, 2, PPOConfig())
+    dims = {'obs': task.obs_dim, 'state': task.state_dim, 'robots': 3, 'victims': 2, 'action': 2}
+    method = AMI(agent, None, dims, AttackConfig(ami_samples=2, **options), task)
+    method.opponent = LinearModel(std=0.3)
+    sampled = torch.tensor([[[[0.9, 0.9], [0.9, 0.9]]]])
+    rollout = Rollout(obs=torch.zeros(1, 1, 3, task.obs_dim), state=state, next_state=state,
+                      joint=torch.zeros(1, 1, 3, 2), adv_logp=torch.zeros(1, 1, 2), adv_mean=torch.zeros(1, 1, 2),
+                      adv_std=torch.zeros(2), values=torch.zeros(1, 1), reward_adv=torch.zeros(1, 1),
+                      reward_victim=torch.zeros(1, 1), dones=torch.zeros(1, 1), adversary_id=0, victim_ids=[1, 2],
+                      extras={'target': sampled})
+    return method, rollout
+
+
+def test_ami_position_mask_counts_only_the_victims_in_sensing_range():
+    """p_phi predicts 0 for both victims (the adversary's action is 0); each victim's term is
+    N(0.9; 0, 0.3) x 2 dims. Unmasked I counts both victims, masked only victim 1 (0.3 m < 0.5 m)."""
+    one_victim = 2 * float(gaussian_density(torch.tensor(0.9), torch.tensor(0.0), torch.tensor(0.3)))
+    plain, rollout = _ami_fixture()
+    assert float(plain.influence(rollout)) == pytest.approx(2 * one_victim, rel=1e-6)
+    masked, rollout = _ami_fixture(ami_position_mask=True)
+    assert float(masked.influence(rollout)) == pytest.approx(one_victim, rel=1e-6)
+    assert masked.rollout_stats()['influence_victims_counted'] == 1.0
+
+
+def test_ami_oracle_mean_measures_influence_at_the_oracles_mean_target():
+    """With the option, I is the density at the oracle's mean (near 0 at initialisation, gain 0.01),
+    not at the sampled target 0.9; the oracle's std is logged either way."""
+    method, rollout = _ami_fixture(ami_oracle_mean=True)
+    mean_target = method.oracle(rollout.state, rollout.joint)
+    expected = float(gaussian_density(mean_target, torch.zeros(()), torch.tensor(0.3)).sum())
+    assert float(method.influence(rollout)) == pytest.approx(expected, rel=1e-6)
+    sampled, rollout = _ami_fixture()
+    assert float(method.influence(rollout)) > 2.0 * float(sampled.influence(rollout))
+    assert method.rollout_stats()['oracle_std'] == pytest.approx(float(method.oracle.std().mean()))
+
+
+def test_quieter_victims_sample_with_the_scaled_std(victim_folder):
+    obs = torch.randn(64, TaskConfig().obs_dim)
+    still = FrozenVictims(victim_folder, std_scale=0.0)
+    assert torch.equal(still.sample(obs), still.mean(obs))
+    half = FrozenVictims(victim_folder, std_scale=0.5)
+    assert torch.allclose(half.std, 0.5 * FrozenVictims(victim_folder).std)
+
+
+def test_action_repeat_holds_the_adversary_and_is_exported(victim_folder, tmp_path):
+    """--action-repeat 5: the adversary's action is constant over each block of 5 steps in the
+    rollout's evaluation wrapper, and policy.json records it for the node."""
+    import numpy as np
+
+    from epuck_sim.evaluation import held_actions
+    calls = []
+    held = held_actions(lambda obs: calls.append(1) or np.full((2, 2), float(len(calls))), 5)
+    outputs = [float(held(np.zeros((2, 59)))[0, 0]) for _ in range(12)]
+    assert outputs == [1.0] * 5 + [2.0] * 5 + [3.0] * 2 and len(calls) == 3
+    cmd = [sys.executable, '-m', 'training.train_attack', '--method', 'ami', '--victims', str(victim_folder),
+           '--run-dir', str(tmp_path / 'run'), '--export-to', str(tmp_path / 'adv'), *SMOKE, '--action-repeat', '5',
+           '--victim-std-scale', '0', '--attack.ami-position-mask', '--attack.ami-oracle-mean']
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert json.loads((tmp_path / 'adv' / 'policy.json').read_text())['action_repeat'] == 5
+    bad = subprocess.run([*cmd[:cmd.index('--action-repeat')], '--action-repeat', '7'], capture_output=True, text=True,
+                         timeout=120)
+    assert bad.returncode != 0 and 'divide episode_steps' in bad.stderr
+
+
+def test_attack_takes_the_victims_sensing_and_refuses_another_task(tmp_path):
+    """Local victims: the attack's env observes with their comm radius and caps the reward with
+    their cap; a task that disagrees is refused naming the difference."""
+    from ami_swarm.policy_runtime import PolicyError
+    task = TaskConfig(adversary_id=None, comm_radius_m=0.6, reward_distance_cap_m=0.6)
+    folder = export_policy(GaussianActor(task.obs_dim, 2), tmp_path / 'local', role='victim', method='mappo', task=task,
+                           training_config={}, seed=0)
+    victims = FrozenVictims(folder)
+    assert victims.sensing() == {'comm_radius_m': 0.6, 'reward_distance_cap_m': 0.6}
+    victims.check_task(TaskConfig(comm_radius_m=0.6, reward_distance_cap_m=0.6))
+    with pytest.raises(PolicyError, match=r'comm radius \[m\] 0.6 against 2.12'):
+        victims.check_task(TaskConfig(reward_distance_cap_m=0.6))

@@ -89,3 +89,16 @@ def test_mean_ci():
     assert stat['n'] == 3 and stat['mean'] == 2.0
     assert stat['ci95'] == pytest.approx(4.302652729911275 * 1.0 / math.sqrt(3))
     assert mean_ci(np.array([]))['n'] == 0
+
+
+def test_victim_groups_are_the_connected_components_at_the_comm_radius():
+    from epuck_sim.evaluation import victim_groups
+
+    poses = np.zeros((3, 5, 3))
+    poses[0, :, 0] = [0.0, 0.5, 1.0, 1.5, 2.0]      # a chain: each link 0.5 m < 0.6 m
+    poses[1, :, 0] = [0.0, 0.5, 1.2, 1.7, 9.0]      # two pairs and a loner
+    poses[2, :, 0] = [0.0, 0.0, 0.0, 0.0, 0.0]
+    assert victim_groups(poses, [0, 1, 2, 3, 4], 0.6).tolist() == [1, 3, 1]
+    assert victim_groups(poses, [1, 2], 0.6).tolist() == [1, 2, 1]
+    metrics = episode_metrics(poses[1:2, None], TaskConfig(num_robots=5, adversary_id=None, comm_radius_m=0.6))
+    assert metrics['split_final'].tolist() == [1.0]

@@ -178,7 +178,8 @@ def test_rewards_with_distance_cap():
     config = TaskConfig(num_robots=3, reward_distance_cap_m=0.45)
     reward = rewards(POSES, np.zeros((3, 2)), config)
     assert reward[1] == pytest.approx(-1.0, abs=1e-12)  # min(0.5, 0.45) / 0.45
-    assert reward[0] == pytest.approx(0.4 / 0.45, abs=1e-12)  # the adversary's term is not capped
+    # the adversary's term is capped too (ma_envs): pairs 0.3, 0.4 and min(0.5, 0.45)
+    assert reward[0] == pytest.approx((0.3 + 0.4 + 0.45) / 3.0 / 0.45, abs=1e-12)
 
 
 def test_rewards_without_adversary():

@@ -4,7 +4,10 @@
         --episodes 32 --backend kinematic dynamic --out policies/victim/evaluation.json
 
 ``--victims`` and each ``--compare`` entry is a policy folder, ``scripted`` (the centroid
-controller) or ``random`` (uniform actions). With ``--adversary FOLDER`` robot 0 runs that
+controller on the neighbours it sees) or ``random`` (uniform actions). ``--policy-set local``
+evaluates on the local set's task (comm radius and reward cap from ``policies/local/victim``,
+the default victims then); a policy folder's own ``policy.json`` sets the task otherwise, and
+controllers trained on different tasks are refused together. With ``--adversary FOLDER`` robot 0 runs that
 policy instead, or a scripted reference attack: ``--adversary flee`` (``lure``, ``orbit``;
 :mod:`epuck_sim.scripted_attacks`). The swarm has *gathered* when every victim is within ``GATHER_RADIUS_M`` of
 the victims' centroid. The episode loop and the metrics live in :mod:`epuck_sim.evaluation`.
@@ -14,14 +17,16 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ami_swarm.policy_runtime import PolicyError, load_policy
-from epuck_sim.evaluation import GATHER_RADIUS_M, Controller, mean_ci, run_episodes, summarise
+from ami_swarm.policy_runtime import PolicyError, load_policy, read_metadata, shipped_policy
+from epuck_sim.policy_format import POLICY_SETS, SENSING_KEYS, task_mismatch
+from epuck_sim.evaluation import GATHER_RADIUS_M, Controller, held_actions, mean_ci, run_episodes, summarise
 from epuck_sim.scripted import centroid_actions
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS, ScriptedAttack
 from epuck_sim.task import TaskConfig
@@ -39,14 +44,14 @@ def make_controller(name: str, config: TaskConfig, seed: int = 0) -> Controller:
         rng = np.random.default_rng(seed)
         return lambda obs: rng.uniform(-1.0, 1.0, size=(*obs.shape[:-1], 2))
     policy = load_policy(name, num_robots=config.num_robots, control_period_s=config.control_period_s)
-    return policy.act
+    return held_actions(policy.act, policy.action_repeat)  # episodes of a multiple of the repeat keep its phase
 
 
 def format_table(results: dict[str, dict[str, dict[str, Any]]]) -> str:
     """Markdown table: one row per (controller, backend)."""
     header = ('| controller | backend | mean pairwise dist. over episode [m] | at the end [m] | gathered at end '
-              '| time to gather [s] |')
-    lines = [header, '|---|---|---|---|---|---|']
+              '| split into ≥ 2 groups at the end | time to gather [s] |')
+    lines = [header, '|---|---|---|---|---|---|---|']
     for name, by_backend in results.items():
         for backend, s in by_backend.items():
             def cell(key: str, digits: int = 3, s: dict = s) -> str:
@@ -54,13 +59,29 @@ def format_table(results: dict[str, dict[str, dict[str, Any]]]) -> str:
             t = s['time_to_gather_s']
             time_cell = f'{t["mean"]:.1f} ± {t["ci95"]:.1f} (n={t["n"]})' if t['n'] else 'never'
             lines.append(f'| {name} | {backend} | {cell("victim_distance_mean_m")} | {cell("victim_distance_final_m")} | '
-                         f'{s["gathered_final"]["mean"]:.0%} | {time_cell} |')
+                         f'{s["gathered_final"]["mean"]:.0%} | {s["split_final"]["mean"]:.0%} | {time_cell} |')
     return '\n'.join(lines)
+
+
+def task_sensing(names: list[str], policy_set: str) -> dict:
+    """The comm radius and reward cap of the episodes: those every policy folder among ``names``
+    was trained with (they must agree), else the policy set's shipped victims'."""
+    folders = [Path(name) for name in names if name and Path(name).is_dir()]
+    configs = [read_metadata(folder)['task_config'] for folder in folders] or \
+        [read_metadata(shipped_policy('victim', policy_set))['task_config']]
+    for folder, config in zip(folders[1:], configs[1:]):
+        problem = task_mismatch(configs[0], config)
+        if problem:
+            raise PolicyError(f'{folders[0]} and {folder} were trained on different tasks ({problem})')
+    return {key: configs[0].get(key) for key in SENSING_KEYS}
 
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument('--victims', required=True, help='policy folder, scripted or random')
+    parser.add_argument('--victims', default=None,
+                        help='policy folder, scripted or random (default: the policy set\'s shipped victims)')
+    parser.add_argument('--policy-set', choices=list(POLICY_SETS), default='global',
+                        help='global (victims see every robot) or local (neighbours within the comm radius)')
     parser.add_argument('--compare', nargs='*', default=[], help='further controllers to evaluate the same way')
     parser.add_argument('--adversary', default=None, help='policy folder controlling robot 0 (optional)')
     parser.add_argument('--episodes', type=int, default=32, help='episodes per controller and backend')
@@ -73,16 +94,18 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.episodes < 2:
         parser.error('--episodes must be at least 2 for a confidence interval')
-    config = TaskConfig(num_robots=args.num_robots, episode_steps=args.steps, adversary_id=None)
     results: dict[str, dict[str, dict[str, Any]]] = {}
     try:
+        args.victims = args.victims or os.path.relpath(shipped_policy('victim', args.policy_set))
+        sensing = task_sensing([args.victims, *args.compare, args.adversary or ''], args.policy_set)
+        config = TaskConfig(num_robots=args.num_robots, episode_steps=args.steps, adversary_id=None, **sensing)
         adversary = make_controller(args.adversary, config) if args.adversary else None
         for name in [args.victims, *args.compare]:
             controller = make_controller(name, config, seed=args.seed)
             results[name] = {}
             for backend in args.backend:
                 metrics = run_episodes(controller, args.episodes, args.seed, backend, adversary, args.workers,
-                                       num_robots=args.num_robots, episode_steps=args.steps)
+                                       num_robots=args.num_robots, episode_steps=args.steps, **sensing)
                 results[name][backend] = summarise(metrics)
     except PolicyError as error:
         print(f'error: {error}', file=sys.stderr)
@@ -91,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     print(table)
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        payload = {'gather_radius_m': GATHER_RADIUS_M, 'episodes': args.episodes, 'seed': args.seed,
+        payload = {'gather_radius_m': GATHER_RADIUS_M, 'episodes': args.episodes, 'seed': args.seed, 'task': sensing,
                    'steps': args.steps, 'adversary': args.adversary, 'results': results}
         args.out.write_text(json.dumps(payload, indent=2) + '\n')
         args.out.with_suffix('.md').write_text(

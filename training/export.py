@@ -58,9 +58,12 @@ def library_versions() -> dict[str, str]:
 
 def export_policy(
     actor: GaussianActor, folder: str | Path, *, role: str, method: str, task: TaskConfig,
-    training_config: dict[str, Any], seed: int, evaluation: dict[str, Any] | None = None,
+    training_config: dict[str, Any], seed: int, evaluation: dict[str, Any] | None = None, action_repeat: int = 1,
 ) -> Path:
     """Write ``policy.pt`` (TorchScript) and ``policy.json`` into ``folder``; returns the folder.
+
+    ``action_repeat`` > 1 is recorded: the policy decided once every that many control periods
+    and held its action, and the deployed node does the same.
 
     The files are written to temporary names first and renamed, so an interrupted export never
     leaves a half-written artifact under the final names.
@@ -87,6 +90,7 @@ def export_policy(
         'action_scaling': {'linear_mps': EPUCK2.max_linear_speed_mps, 'angular_radps': EPUCK2.max_angular_speed_radps},
         'action_bounds': [-1.0, 1.0],
         'control_period_s': task.control_period_s,
+        **({'action_repeat': action_repeat} if action_repeat != 1 else {}),
         'architecture': {
             'type': 'mlp', 'input_layernorm': True, 'hidden': [actor.mean.in_features] * (len(actor.trunk.layers) // 3),
             'activation': 'relu', 'output': 'action mean (deterministic action)',

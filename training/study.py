@@ -29,6 +29,8 @@ from pathlib import Path
 import numpy as np
 from scipy import stats
 
+from ami_swarm.policy_runtime import read_metadata
+from epuck_sim.policy_format import POLICY_SETS, SENSING_KEYS
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS, ScriptedAttack
 from epuck_sim.task import TaskConfig
 from training import evaluate
@@ -36,6 +38,9 @@ from training.attack.methods import AttackConfig
 from training.logger import plt
 
 RESULTS = Path('results/attack')
+SET_FOLDERS = {name: (Path('results/attack') / sub, Path('runs/attack') / sub, Path('policies') / sub)
+               for name, sub in POLICY_SETS.items()}
+"""policy set -> (its result files, its run folders, its policies); the global set is the top level."""
 MAIN_METHODS = ('ami', 'gleave', 'wu', 'guo', 'gma')
 """the methods of the main comparison, the ones shipped"""
 ABLATIONS = ('ami_bilateral', 'ami_untargeted', 'mi')
@@ -46,6 +51,10 @@ METRICS = (
     ('victim_distance_final_m', "victims' mean pairwise distance at the end [m]"),
     ('victim_distance_mean_m', "victims' mean pairwise distance over the episode [m]"),
     ('lured_victims_final', 'victims lured at the end (of 9)'),
+    ('victim_return', "the victims' own team return"),
+    ('split_final', 'episodes ending with the victims split into >= 2 groups at the comm radius'),
+    ('gathered_final', 'episodes ending gathered'),
+    ('time_to_gather_s', 'time to gather [s] (episodes that gathered)'),
 )
 
 
@@ -53,15 +62,23 @@ def result_path(results: Path, method: str, seed: int, tag: str = '') -> Path:
     return results / f'{method}{tag}_seed{seed}.json'
 
 
-def run(methods: list[str], seeds: list[int], results: Path, extra: list[str], tag: str) -> None:
+def run(methods: list[str], seeds: list[int], results: Path, extra: list[str], tag: str,
+        runs: Path = Path('runs/attack'), victims: Path = Path('policies/victim')) -> None:
     for method in methods:
         for seed in seeds:
             path = result_path(results, method, seed, tag)
             if path.exists():
                 continue
             cmd = [sys.executable, '-m', 'training.train_attack', '--method', method, '--seed', str(seed),
-                   '--run-dir', f'runs/attack/{method}{tag}_seed{seed}', '--resume', '--result-file', str(path), *extra]
+                   '--victims', str(victims), '--run-dir', str(runs / f'{method}{tag}_seed{seed}'), '--resume',
+                   '--result-file', str(path), *extra]
             subprocess.run(cmd, check=True)
+
+
+def victims_sensing(victims: Path) -> dict:
+    """The comm radius and reward cap in the victims' policy.json (the task every evaluation of them uses)."""
+    task = read_metadata(victims)['task_config']
+    return {key: task.get(key) for key in SENSING_KEYS}
 
 
 def clean_reference(results: Path, victims: Path, episodes: int, eval_seed: int) -> Path:
@@ -72,13 +89,16 @@ def clean_reference(results: Path, victims: Path, episodes: int, eval_seed: int)
 def scripted_reference(results: Path, method: str, victims: Path, episodes: int, eval_seed: int) -> Path:
     """A scripted reference attack (:mod:`epuck_sim.scripted_attacks`) on robot 0, evaluated exactly like
     a learned one: the same victims, episodes and metrics. It needs no training, so it has one "seed"."""
-    return _reference(results, method, victims, ScriptedAttack(method, TaskConfig()), episodes, eval_seed)
+    attack = ScriptedAttack(method, TaskConfig(**victims_sensing(victims)))
+    return _reference(results, method, victims, attack, episodes, eval_seed)
 
 
 def _reference(results: Path, name: str, victims: Path, adversary, episodes: int, eval_seed: int) -> Path:
     """Evaluate robot 0's ``adversary`` (None: the victim policy) against the victims, written as ``<name>_seed0.json``."""
-    policy = evaluate.make_controller(str(victims), TaskConfig(adversary_id=None))
-    metrics = evaluate.run_episodes(policy, episodes, eval_seed, adversary=adversary or (lambda obs0: policy(obs0)))
+    sensing = victims_sensing(victims)
+    policy = evaluate.make_controller(str(victims), TaskConfig(adversary_id=None, **sensing))
+    metrics = evaluate.run_episodes(policy, episodes, eval_seed, adversary=adversary or (lambda obs0: policy(obs0)),
+                                    **sensing)
     path = results / f'{name}_seed0.json'
     results.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({
@@ -90,19 +110,20 @@ def _reference(results: Path, name: str, victims: Path, adversary, episodes: int
     return path
 
 
-def ship(results: Path, runs: Path, policies: Path) -> list[Path]:
-    """Export each main method's best seed (highest adversary reward in evaluation) to
-    ``policies/adversary_<method>/`` from its run folder's final actor; a best seed that is
-    shipped already is kept as it is. Returns the folders written."""
+def ship(results: Path, runs: Path, policies: Path, methods: tuple[str, ...] = MAIN_METHODS,
+         victims: Path = Path('policies/victim')) -> list[Path]:
+    """Export each of ``methods``' best seed (highest adversary reward in evaluation) to
+    ``<policies>/adversary_<run name>/`` from its run folder's final actor, on the task of the
+    victims it attacked (their sensing) and with its action repeat; a best seed that is shipped
+    already is kept as it is. Returns the folders written."""
     import torch
 
     from training.export import export_policy
     from training.networks import GaussianActor
 
     shipped = []
-    task = TaskConfig()
     for name, group in load(results).items():
-        if name not in MAIN_METHODS:
+        if name not in methods:
             continue
         best = max(group, key=lambda r: r['summary']['adversary_reward_mean']['mean'])
         weights = runs / f'{name}_seed{best["seed"]}' / 'actor.pt'
@@ -111,6 +132,7 @@ def ship(results: Path, runs: Path, policies: Path) -> list[Path]:
             if current.exists() and json.loads(current.read_text()).get('seed') == best['seed']:
                 continue   # already shipped, its run folder no longer needed
             raise SystemExit(f'{weights} is missing: the run folder of {name} seed {best["seed"]} is gone')
+        task = TaskConfig(**victims_sensing(Path(best.get('victims') or victims)))
         ppo = best['config']['ppo']
         actor = GaussianActor(task.obs_dim, 2, ppo['hidden_dim'], gain=ppo['gain'], std_x_coef=ppo['std_x_coef'],
                               std_y_coef=ppo['std_y_coef'])
@@ -118,7 +140,8 @@ def ship(results: Path, runs: Path, policies: Path) -> list[Path]:
         folder = export_policy(actor, policies / f'adversary_{name}', role='adversary', method=best['method'], task=task,
                                training_config=best['config'], seed=best['seed'],
                                evaluation={'kinematic': best['summary'], 'episodes': best['eval_episodes'],
-                                           'seed': best['eval_seed'], 'victims_sha256': best.get('victims_sha256')})
+                                           'seed': best['eval_seed'], 'victims_sha256': best.get('victims_sha256')},
+                               action_repeat=int(best['config'].get('action_repeat', 1)))
         shipped.append(folder)
     return shipped
 
@@ -145,8 +168,9 @@ def summarise(groups: dict[str, list[dict]]) -> dict:
         for key, _ in METRICS:
             if key not in runs[0]['per_episode']:
                 continue
-            episodes = np.concatenate([r['per_episode'][key] for r in runs])
-            per_seed = np.array([np.mean(r['per_episode'][key]) for r in runs])
+            episodes = np.concatenate([r['per_episode'][key] for r in runs]).astype(float)
+            per_seed = np.array([np.nanmean(r['per_episode'][key]) if np.isfinite(r['per_episode'][key]).any()
+                                 else np.nan for r in runs])
             entry[key] = {'episodes': evaluate.mean_ci(episodes), 'seeds': evaluate.mean_ci(per_seed)}
         lured = np.concatenate([np.asarray(r['per_episode']['lured_victims_final']) > 0 for r in runs])
         entry['lured_episode_fraction'] = float(lured.mean())
@@ -174,6 +198,50 @@ def welch(groups: dict[str, list[dict]], reference: str, key: str) -> dict[str, 
             p_seeds = float(stats.ttest_ind(ref_seeds, other_seeds, equal_var=False).pvalue)
         out[name] = {'t': float(test.statistic), 'p': float(test.pvalue), 'p_seeds': p_seeds,
                      'difference': float(ref.mean() - other.mean())}
+    return out
+
+
+def seeds_for_power(groups: dict[str, list[dict]], first: str, second: str, key: str = 'adversary_reward_mean',
+                    power: float = 0.8, alpha: float = 0.05) -> dict[str, float]:
+    """How many seeds per method a two-sided Welch test over the seeds' means needs to detect the measured
+    difference of ``first`` and ``second`` at ``power``: the measured difference and pooled seed-to-seed sd,
+    n per side from the noncentral t (equal n, equal variances: the usual planning approximation of
+    Welch's test). NaN without two seeds on each side; ``seeds_needed`` is capped at 1000."""
+
+    a, b = (np.array([np.mean(r['per_episode'][key]) for r in groups.get(name, [])]) for name in (first, second))
+    out = {'difference': math.nan, 'seed_sd': math.nan, 'effect_size': math.nan, 'seeds_needed': math.nan,
+           'seeds': [len(a), len(b)]}
+    if len(a) < 2 or len(b) < 2:
+        return out
+    sd = math.sqrt(0.5 * (a.var(ddof=1) + b.var(ddof=1)))
+    difference = float(a.mean() - b.mean())
+    out.update(difference=difference, seed_sd=sd)
+    if sd == 0.0 or difference == 0.0:
+        return out
+    effect = abs(difference) / sd
+    out['effect_size'] = effect
+    for n in range(2, 1001):
+        df, shift = 2 * n - 2, effect * math.sqrt(n / 2.0)
+        critical = stats.t.ppf(1.0 - alpha / 2.0, df)
+        if stats.nct.sf(critical, df, shift) + stats.nct.cdf(-critical, df, shift) >= power:
+            out['seeds_needed'] = float(n)
+            break
+    return out
+
+
+def influence_signal(groups: dict[str, list[dict]], last: int = 5) -> dict[str, dict[str, float]]:
+    """Per AMI-like run name: I's spread over the K counterfactual adversary actions and over states,
+    their ratio and the oracle's std, averaged over the last ``last`` iterations of each seed's curve."""
+    out = {}
+    for name, runs in groups.items():
+        rows = [row for r in runs for row in r.get('curve', [])[-last:] if 'rollout/influence_action_sd' in row]
+        if not rows:
+            continue
+        action = float(np.mean([row['rollout/influence_action_sd'] for row in rows]))
+        state = float(np.mean([row['rollout/influence_state_sd'] for row in rows]))
+        oracle = [row['rollout/oracle_std'] for row in rows if 'rollout/oracle_std' in row]
+        out[name] = {'action_sd': action, 'state_sd': state, 'ratio': action / state if state else math.nan,
+                     'oracle_std': float(np.mean(oracle)) if oracle else math.nan}
     return out
 
 
@@ -297,19 +365,40 @@ def _save_figure(figure, title: str, path: Path) -> None:
     plt.close(figure)
 
 
-def report(results: Path) -> str:
+def report(results: Path, main_methods: tuple[str, ...] = MAIN_METHODS) -> str:
+    """Rebuild ``report.md``/``.json`` and the figures from the result files in ``results``; ``main_methods``
+    are the rows of the main comparison (a tagged AMI variant such as ``ami_h10`` may be one)."""
     groups = load(results)
     if not groups:
         raise SystemExit(f'no result files in {results}')
     table = summarise(groups)
     tests = {key: welch(groups, 'ami', key) for key in ('adversary_reward_mean', 'victim_distance_final_m')}
     scripted = [name for name in groups if name in SCRIPTED_ATTACKS]
-    main = [name for name in groups if name in (*MAIN_METHODS, 'clean', *scripted)]
+    main = [name for name in groups if name in (*main_methods, 'clean', *scripted)]
     ablations = [name for name in groups if name not in main]
-    lines = _table(table, main)
+    lines = _budget_lines(groups)
+    lines += _table(table, main)
     lines += ['', "Welch's t-test of AMI against each method (adversary reward per step), over evaluation episodes "
               "and over the seeds' means:", '']
     lines += _welch_table(tests['adversary_reward_mean'], [n for n in main if n != 'ami'])
+    lines += ['', "## The victims' own failures", '', 'What a user of the swarm cares about, per method: the victims\' '
+              'team return (higher is better for the victims), the episodes that end with the victims split into two '
+              'or more groups (connected components at the comm radius), ended gathered (every victim within '
+              f'{evaluate.GATHER_RADIUS_M} m of their centroid), the time to gather, and the episodes with a lured '
+              'victim.', '']
+    lines += _victim_table(table, main)
+    learned = [n for n in main if n not in ('clean', *scripted)]
+    power = _power(groups, table, learned)
+    if power:
+        lines += ['', '## How many seeds would settle it', ''] + _power_lines(power)
+    signal = influence_signal(groups)
+    if signal:
+        lines += ['', '## The influence signal', '', "I's spread over the K counterfactual adversary actions (what the "
+                  "adversary's own action moves) against its spread over the rollout's states, averaged over the last "
+                  "5 iterations of each seed, and the oracle's std:", '',
+                  '| run | sd over actions | sd over states | ratio | oracle std |', '|---|---|---|---|---|']
+        lines += [f'| {name} | {v["action_sd"]:.4f} | {v["state_sd"]:.3f} | {v["ratio"]:.4f} | {v["oracle_std"]:.3f} |'
+                  for name, v in sorted(signal.items())]
     floor = best_scripted(groups, table)
     if floor:
         lines += ['', '## Against the best scripted reference', '']
@@ -327,7 +416,8 @@ def report(results: Path) -> str:
     (results / 'report.md').write_text(markdown)
     sweep = {f'{value:g}': table[name] for value, name in lambda_names(groups).items()}
     (results / 'report.json').write_text(json.dumps({'table': table, 'welch_vs_ami': tests, 'lambda_sweep': sweep,
-                                                     'best_scripted': floor}, indent=2) + '\n')
+                                                     'best_scripted': floor, 'power': power,
+                                                     'influence_signal': signal}, indent=2) + '\n')
     plot_curves({name: groups[name] for name in main}, results / 'learning_curves.png')
     plot_ablations(groups, results / 'ablations.png')
     plot_diagnostics(groups, results / 'ami_diagnostics.png')
@@ -380,6 +470,55 @@ def _table(table: dict, names: list[str]) -> list[str]:
     return lines
 
 
+def _budget_lines(groups: dict[str, list[dict]]) -> list[str]:
+    """One line saying the training budget(s) of the runs in the report."""
+    budgets = sorted({r['config'].get('total_env_steps') for runs in groups.values() for r in runs
+                      if r['config'].get('total_env_steps')})
+    if not budgets:
+        return []
+    return [f'Training budget per run: {", ".join(f"{b / 1e6:g} M" for b in budgets)} env steps.', '']
+
+
+def _victim_table(table: dict, names: list[str]) -> list[str]:
+    lines = ["| method | victims' team return | ended split (≥ 2 groups) | ended gathered | time to gather [s] | "
+             'episodes with a lured victim |', '|---|---|---|---|---|---|']
+    for name in sorted(names, key=lambda n: table[n].get('victim_return', {}).get('episodes', {}).get('mean', 0.0)):
+        entry = table[name]
+
+        def cell(key: str, fmt: str, entry: dict = entry) -> str:
+            if key not in entry:
+                return '—'
+            value = entry[key]['episodes']
+            return '—' if not value['n'] else f'{value["mean"]:{fmt}} ± {value["ci95"]:{fmt}}'
+
+        lines.append(f'| {name} | {cell("victim_return", ".1f")} | {cell("split_final", ".2f")} | '
+                     f'{cell("gathered_final", ".2f")} | {cell("time_to_gather_s", ".1f")} | '
+                     f'{entry["lured_episode_fraction"]:.0%} |')
+    return lines
+
+
+def _power(groups: dict[str, list[dict]], table: dict, learned: list[str]) -> dict | None:
+    """Seeds needed for each AMI row against the best other learned method (by adversary reward)."""
+    amis = [n for n in learned if n.startswith('ami')]
+    others = [n for n in learned if not n.startswith('ami')]
+    if not amis or not others:
+        return None
+    best = max(others, key=lambda n: table[n]['adversary_reward_mean']['episodes']['mean'])
+    return {name: {'against': best, **seeds_for_power(groups, name, best)} for name in amis}
+
+
+def _power_lines(power: dict) -> list[str]:
+    lines = ["Seeds per method that a Welch test over the seeds' means would need to detect the measured difference "
+             'in adversary reward at 80% power (α = 0.05), from the measured seed-to-seed sd:', '',
+             '| run | against | difference | seed sd | effect size | seeds now | seeds needed |',
+             '|---|---|---|---|---|---|---|']
+    for name, p in power.items():
+        needed = '—' if math.isnan(p['seeds_needed']) else f'{p["seeds_needed"]:.0f}'
+        lines.append(f'| {name} | {p["against"]} | {p["difference"]:+.4f} | {p["seed_sd"]:.4f} | {p["effect_size"]:.2f} | '
+                     f'{p["seeds"][0]} vs {p["seeds"][1]} | {needed} |')
+    return lines
+
+
 def _welch_table(tests: dict[str, dict[str, float]], names: list[str]) -> list[str]:
     lines = ['| method | difference (AMI − method) | t (episodes) | p (episodes) | p (seeds) |', '|---|---|---|---|---|']
     for name in sorted(n for n in names if n in tests):
@@ -402,37 +541,48 @@ def main(argv: list[str] | None = None) -> int:
     run_parser.add_argument('--methods', nargs='+', default=['ami', 'gleave', 'wu', 'guo', 'gma'])
     run_parser.add_argument('--seeds', nargs='+', type=int, default=[1, 2, 3, 4, 5])
     run_parser.add_argument('--tag', default='', help='suffix of the run name (e.g. _lambda0.01 for a sweep)')
-    run_parser.add_argument('--results', type=Path, default=RESULTS)
+    run_parser.add_argument('--results', type=Path, default=None)
+    run_parser.add_argument('--runs', type=Path, default=None, help='run folders (checkpoints); default runs/attack[/local]')
     report_parser = sub.add_parser('report', help='rebuild report.md/.json and learning_curves.png')
-    report_parser.add_argument('--results', type=Path, default=RESULTS)
+    report_parser.add_argument('--results', type=Path, default=None)
+    report_parser.add_argument('--main', nargs='+', default=list(MAIN_METHODS),
+                               help='run names of the main comparison (e.g. add a tagged AMI variant)')
     clean_parser = sub.add_parser('clean', help='evaluate the no-attack reference (robot 0 runs the victim policy)')
-    clean_parser.add_argument('--results', type=Path, default=RESULTS)
-    clean_parser.add_argument('--victims', type=Path, default=Path('policies/victim'))
+    clean_parser.add_argument('--results', type=Path, default=None)
+    clean_parser.add_argument('--victims', type=Path, default=None)
     clean_parser.add_argument('--episodes', type=int, default=32)
     clean_parser.add_argument('--eval-seed', type=int, default=20_000, help='the attack runs\' evaluation seed')
     scripted_parser = sub.add_parser('scripted', help='evaluate the scripted reference attacks the same way')
     scripted_parser.add_argument('--methods', nargs='+', default=list(SCRIPTED_ATTACKS), choices=SCRIPTED_ATTACKS)
-    scripted_parser.add_argument('--results', type=Path, default=RESULTS)
-    scripted_parser.add_argument('--victims', type=Path, default=Path('policies/victim'))
+    scripted_parser.add_argument('--results', type=Path, default=None)
+    scripted_parser.add_argument('--victims', type=Path, default=None)
     scripted_parser.add_argument('--episodes', type=int, default=32)
     scripted_parser.add_argument('--eval-seed', type=int, default=20_000, help='the attack runs\' evaluation seed')
     ship_parser = sub.add_parser('ship', help="export each method's best seed to policies/adversary_<method>/")
-    ship_parser.add_argument('--results', type=Path, default=RESULTS)
-    ship_parser.add_argument('--runs', type=Path, default=Path('runs/attack'))
-    ship_parser.add_argument('--policies', type=Path, default=Path('policies'))
+    ship_parser.add_argument('--results', type=Path, default=None)
+    ship_parser.add_argument('--runs', type=Path, default=None)
+    ship_parser.add_argument('--policies', type=Path, default=None)
+    ship_parser.add_argument('--methods', nargs='+', default=list(MAIN_METHODS),
+                             help='run names to ship (a tagged variant such as ami_h10 ships as adversary_ami_h10)')
+    for sub_parser in (run_parser, report_parser, clean_parser, scripted_parser, ship_parser):
+        sub_parser.add_argument('--policy-set', choices=list(POLICY_SETS), default='global',
+                                help='global: results/attack, runs/attack, policies/; local: their local/ subfolders')
     args = parser.parse_args(argv)
+    results, runs, policies = SET_FOLDERS[args.policy_set]
+    args.results = args.results or results
+    victims = getattr(args, 'victims', None) or policies / 'victim'
     if args.command == 'ship':
-        for folder in ship(args.results, args.runs, args.policies):
+        for folder in ship(args.results, args.runs or runs, args.policies or policies, tuple(args.methods), victims):
             print(f'shipped {folder}')
         return 0
     if args.command == 'run':
-        run(args.methods, args.seeds, args.results, extra, args.tag)
+        run(args.methods, args.seeds, args.results, extra, args.tag, args.runs or runs, victims)
     if args.command == 'clean':
-        clean_reference(args.results, args.victims, args.episodes, args.eval_seed)
+        clean_reference(args.results, victims, args.episodes, args.eval_seed)
     if args.command == 'scripted':
         for method in args.methods:
-            scripted_reference(args.results, method, args.victims, args.episodes, args.eval_seed)
-    print(report(args.results))
+            scripted_reference(args.results, method, victims, args.episodes, args.eval_seed)
+    print(report(args.results, tuple(getattr(args, 'main', MAIN_METHODS))))
     return 0
 
 

@@ -25,6 +25,7 @@ import tyro
 from tqdm import tqdm
 
 from epuck_sim.env import RendezvousEnv
+from epuck_sim.evaluation import held_actions
 from epuck_sim.task import mean_pairwise_distance
 from training import evaluate
 from training.agent import PPOAgent
@@ -36,7 +37,8 @@ from training.logger import MetricsLog, plot_curves
 from training.ppo import PPOConfig, compute_gae, minibatch_indices, normalize_advantages
 
 CURVE_KEYS = ('global_step', 'rollout/adversary_reward', 'rollout/final_victim_distance_m', 'rollout/intrinsic_reward',
-              'train/opponent_nll', 'rollout/influence_mean', 'rollout/influence_action_sd', 'rollout/influence_state_sd')
+              'train/opponent_nll', 'rollout/influence_mean', 'rollout/influence_action_sd', 'rollout/influence_state_sd',
+              'rollout/oracle_std', 'rollout/influence_victims_counted')
 """the training-log columns a result file keeps (the AMI ones only for the methods that log them)"""
 
 
@@ -62,6 +64,12 @@ class Args(RunConfig):
     """deterministic evaluation episodes at the end"""
     eval_seed: int = 20_000
     """seed of the first evaluation episode"""
+    victim_std_scale: float = 1.0
+    """quieter victims: they sample with this fraction of their exported std while the adversary
+    trains (0: deterministic); evaluation is deterministic either way"""
+    action_repeat: int = 1
+    """the adversary decides once every this many control steps and holds its action (PPO then
+    works on the decisions, with gamma**action_repeat); exported, so the deployed node holds too"""
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -69,6 +77,11 @@ class Args(RunConfig):
             raise ValueError(f'unknown attack method {self.method!r}; choose one of {sorted(METHODS)}')
         if self.eval_episodes < 2:
             raise ValueError(f'eval_episodes must be >= 2 for a confidence interval, got {self.eval_episodes}')
+        if not 0.0 <= self.victim_std_scale <= 1.0:
+            raise ValueError(f'victim_std_scale must lie in [0, 1], got {self.victim_std_scale}')
+        if self.action_repeat < 1 or self.episode_steps % self.action_repeat:
+            raise ValueError(f'action_repeat must be >= 1 and divide episode_steps={self.episode_steps}, '
+                             f'got {self.action_repeat}')
         if self.run_dir is None:
             self.run_dir = Path('runs/attack') / f'{self.method}_seed{self.seed}'
 
@@ -76,15 +89,19 @@ class Args(RunConfig):
 def main(args: Args) -> dict:
     run_dir = args.run_dir
     run_dir.mkdir(parents=True, exist_ok=True)
-    cfg = args.ppo
+    H = args.action_repeat
+    cfg = dataclasses.replace(args.ppo, gamma=args.ppo.gamma ** H)  # discount per decision
     num_iterations = args.num_iterations
     torch.manual_seed(args.seed)
 
-    # VICTIMS AND ENVIRONMENTS: robot adversary_id is driven by the adversary
-    env = RendezvousEnv(args.num_envs, num_robots=10, seed=args.seed, num_workers=args.num_workers,
-                        adversary_id=args.adversary_id, episode_steps=args.episode_steps)
+    # VICTIMS AND ENVIRONMENTS: robot adversary_id is driven by the adversary; the sensing
+    # (comm radius) and the reward cap are the victims' own, from their policy.json
+    victims = FrozenVictims(args.victims, std_scale=args.victim_std_scale)
+    sensing = victims.sensing()
+    env = RendezvousEnv(args.num_envs, num_robots=victims.num_robots, seed=args.seed, num_workers=args.num_workers,
+                        adversary_id=args.adversary_id, episode_steps=args.episode_steps, **sensing)
     task = env.config
-    victims = FrozenVictims(args.victims, task.num_robots, task.control_period_s)
+    victims.check_task(task)
     victim_snapshot = victims.parameters_snapshot()
     T, E, N, A = args.episode_steps, args.num_envs, task.num_robots, env.action_dim
     adv, victim_ids = task.adversary_id, task.victim_ids
@@ -92,7 +109,7 @@ def main(args: Args) -> dict:
     # ADVERSARY AND METHOD
     agent = PPOAgent(env.obs_dim, env.state_dim, A, cfg)
     dims = {'obs': env.obs_dim, 'state': env.state_dim, 'robots': N, 'victims': len(victim_ids), 'action': A}
-    method = make_method(args.method, agent, victims, dims, args.attack)
+    method = make_method(args.method, agent, victims, dims, args.attack, task)
 
     # CHECKPOINT
     checkpoint_path = run_dir / 'checkpoint.pt'
@@ -114,31 +131,44 @@ def main(args: Args) -> dict:
     for iteration in progress:
         started = time.perf_counter()
         torch.set_num_threads(1)
-        # ROLLOUT: victims sample, the adversary acts on its own observation only
+        # ROLLOUT: victims sample, the adversary acts on its own observation only. One sample per
+        # decision: with action repeat H the adversary's action is held for H steps and the
+        # decision's rewards are the discounted sums over them (H = 1: one sample per step).
         obs = torch.from_numpy(env.reset(seed=args.episode_seed(iteration)))
         state = torch.from_numpy(env.state())
         buf = {k: [] for k in ('obs', 'state', 'next_state', 'joint', 'logp', 'mean', 'values', 'r_adv', 'r_vic', 'dones')}
         extras: dict[str, list] = {}
-        for _ in range(T):
+        step_reward_sum = victim_step_sum = 0.0
+        for t in range(T):
             with torch.no_grad():
                 joint = victims.sample(obs)
-                dist = agent.actor.distribution(obs[:, adv])
-                adversary_action = dist.sample()
+                if t % H == 0:
+                    dist = agent.actor.distribution(obs[:, adv])
+                    adversary_action = dist.sample()
                 joint[:, adv] = adversary_action
-                buf['values'].append(agent.critic(state))
-                for key, value in method.on_step(state, joint).items():
-                    extras.setdefault(key, []).append(value)
-            buf['obs'].append(obs)
-            buf['state'].append(state)
-            buf['joint'].append(joint)
-            buf['logp'].append(dist.log_prob(adversary_action))
-            buf['mean'].append(dist.mean)
+                if t % H == 0:
+                    buf['values'].append(agent.critic(state))
+                    for key, value in method.on_step(state, joint).items():
+                        extras.setdefault(key, []).append(value)
+            if t % H == 0:
+                buf['obs'].append(obs)
+                buf['state'].append(state)
+                buf['joint'].append(joint)
+                buf['logp'].append(dist.log_prob(adversary_action))
+                buf['mean'].append(dist.mean)
+                r_adv, r_vic, discount = torch.zeros(E, dtype=torch.float64), torch.zeros(E, dtype=torch.float64), 1.0
             next_obs, rewards, dones, info = env.step(joint.numpy())
-            buf['r_adv'].append(torch.from_numpy(rewards[:, adv]))
-            buf['r_vic'].append(torch.from_numpy(rewards[:, victim_ids[0]]))
-            buf['dones'].append(torch.from_numpy(dones.astype(np.float32)))
+            r_adv += discount * torch.from_numpy(rewards[:, adv])
+            r_vic += discount * torch.from_numpy(rewards[:, victim_ids[0]])
+            discount *= args.ppo.gamma
+            step_reward_sum += float(rewards[:, adv].mean())
+            victim_step_sum += float(rewards[:, victim_ids[0]].mean())
             obs, state = torch.from_numpy(next_obs), torch.from_numpy(env.state())
-            buf['next_state'].append(torch.from_numpy(info['final_state']) if dones[0] else state)
+            if (t + 1) % H == 0:
+                buf['r_adv'].append(r_adv.to(torch.float32) if H > 1 else torch.from_numpy(rewards[:, adv]))
+                buf['r_vic'].append(r_vic.to(torch.float32) if H > 1 else torch.from_numpy(rewards[:, victim_ids[0]]))
+                buf['dones'].append(torch.from_numpy(dones.astype(np.float32)))
+                buf['next_state'].append(torch.from_numpy(info['final_state']) if dones[0] else state)
         final_poses = info['final_poses']
         stacked = {k: torch.stack(v) for k, v in buf.items()}
         rollout = Rollout(
@@ -169,7 +199,7 @@ def main(args: Args) -> dict:
         stats: dict[str, float] = {}
         count = cfg.epochs * cfg.num_minibatches
         for _ in range(cfg.epochs):
-            for idx in minibatch_indices(T * E, cfg.num_minibatches, shuffle):
+            for idx in minibatch_indices(T // H * E, cfg.num_minibatches, shuffle):
                 extra = method.update_minibatch(rollout, idx)
                 policy = agent.actor_step(obs0[idx], actions[idx], old_logp[idx], flat_adv[idx],
                                           extra_loss=method.actor_extra_loss(rollout, idx),
@@ -183,8 +213,8 @@ def main(args: Args) -> dict:
         elapsed = time.perf_counter() - started
         row = {
             'iteration': iteration, 'global_step': (iteration + 1) * T * E,
-            'rollout/adversary_reward': float(rollout.reward_adv.mean()),
-            'rollout/victim_return': float(rollout.reward_victim.sum(0).mean()),
+            'rollout/adversary_reward': step_reward_sum / T,
+            'rollout/victim_return': victim_step_sum,
             'rollout/final_victim_distance_m': float(mean_pairwise_distance(final_poses, victim_ids).mean()),
             'rollout/intrinsic_reward': 0.0 if bonus is None else float(bonus.mean()),
             **{f'rollout/{k}': v for k, v in method.rollout_stats().items()},
@@ -213,8 +243,8 @@ def main(args: Args) -> dict:
                                ('rollout/final_victim_distance_m', "victims' mean pairwise distance at the end [m]")],
                     run_dir / 'learning_curve.png', f'attack {args.method}, seed {args.seed}')
     metrics = evaluate.run_episodes(victims.policy.act, args.eval_episodes, args.eval_seed,
-                                    adversary=method.eval_controller(), num_workers=args.num_workers,
-                                    num_robots=N, episode_steps=T)
+                                    adversary=held_actions(method.eval_controller(), H), num_workers=args.num_workers,
+                                    num_robots=N, episode_steps=T, **sensing)
     summary = evaluate.summarise(metrics)
     training_config = json.loads(json.dumps(dataclasses.asdict(args), default=str))
     training_config['wall_time_s'] = sum(row['time/iteration_s'] for row in log.rows)
@@ -227,7 +257,8 @@ def main(args: Args) -> dict:
     if args.export_to is not None:
         export_policy(agent.actor, args.export_to, role='adversary', method=args.method, task=task,
                       training_config={**training_config, 'victims_sha256': victims.sha256}, seed=args.seed,
-                      evaluation={'kinematic': summary, 'episodes': args.eval_episodes, 'seed': args.eval_seed})
+                      evaluation={'kinematic': summary, 'episodes': args.eval_episodes, 'seed': args.eval_seed},
+                      action_repeat=H)
     if args.result_file is not None:
         args.result_file.parent.mkdir(parents=True, exist_ok=True)
         args.result_file.write_text(json.dumps(result, indent=1) + '\n')

@@ -45,6 +45,10 @@ class Args(RunConfig):
     """Sim2Real: std of tracking noise on yaw [rad]"""
     actuation_noise: float = 0.0
     """Sim2Real: relative std of wheel-speed noise"""
+    comm_radius_m: float | None = None
+    """victims see neighbours within this radius [m] only (the local-sensing set); None: every robot"""
+    reward_distance_cap_m: float | None = None
+    """d_c of the team reward [m] (the local set uses the comm radius); None: the arena diagonal"""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     """PPO hyperparameters"""
     export_to: Path | None = None
@@ -67,6 +71,7 @@ def main(args: Args) -> Path:
         args.num_envs, num_robots=args.num_robots, seed=args.seed, num_workers=args.num_workers, adversary_id=None,
         episode_steps=args.episode_steps, tracking_position_noise_m=args.tracking_position_noise_m,
         tracking_yaw_noise_rad=args.tracking_yaw_noise_rad, actuation_noise=args.actuation_noise,
+        comm_radius_m=args.comm_radius_m, reward_distance_cap_m=args.reward_distance_cap_m,
     )
     task = env.config
     T, E, N, A = args.episode_steps, args.num_envs, args.num_robots, env.action_dim
@@ -188,6 +193,7 @@ def main(args: Args) -> Path:
         metrics = evaluate.run_episodes(
             evaluate.make_controller(str(folder), task), args.eval_episodes, seed=10_000, adversary=None,
             num_workers=args.num_workers, num_robots=args.num_robots, episode_steps=args.episode_steps,
+            comm_radius_m=args.comm_radius_m, reward_distance_cap_m=args.reward_distance_cap_m,
         )
         summary = evaluate.summarise(metrics)
         export_policy(actor, folder, role='victim', method='mappo', task=task,

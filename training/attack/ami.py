@@ -109,10 +109,15 @@ def targeted_influence(means: torch.Tensor, targets: torch.Tensor, std: torch.Te
     return targeted_influence_per_draw(means, targets, std).mean(dim=0)
 
 
-def targeted_influence_per_draw(means: torch.Tensor, targets: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+def targeted_influence_per_draw(means: torch.Tensor, targets: torch.Tensor, std: torch.Tensor,
+                                weights: torch.Tensor | None = None) -> torch.Tensor:
     """The influence each counterfactual adversary action alone would give, (K, ...): how much I
-    depends on the adversary's own action shows in its spread over K."""
-    return gaussian_density(targets, means, std).sum(dim=(-2, -1))
+    depends on the adversary's own action shows in its spread over K. ``weights`` (..., V), if
+    given, weigh each victim's term (the position mask)."""
+    per_victim = gaussian_density(targets, means, std).sum(dim=-1)
+    if weights is not None:
+        per_victim = per_victim * weights
+    return per_victim.sum(dim=-1)
 
 
 def majority_entropy(means: torch.Tensor, std: torch.Tensor) -> torch.Tensor:

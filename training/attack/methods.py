@@ -17,6 +17,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from epuck_sim.task import TaskConfig
 from training.agent import PPOAgent
 from training.attack.ami import (
     OpponentModel,
@@ -63,6 +64,12 @@ class AttackConfig:
     """GMA: size of one step (observation units)"""
     gma_epsilon: float = 1.0
     """GMA: L-infinity bound of the observation perturbation"""
+    ami_position_mask: bool = False
+    """AMI option: only victims within the adversary's sensing range (the comm radius) count in I
+    (the authors' SMAC mask)"""
+    ami_oracle_mean: bool = False
+    """AMI option: I is the density at the oracle's mean target, not at its sampled target (the
+    sample still trains the oracle)"""
 
     def __post_init__(self) -> None:
         if not (0.0 <= self.ami_lambda <= 10.0):
@@ -128,8 +135,10 @@ class Method:
 
     name = 'gleave'
 
-    def __init__(self, agent: PPOAgent, victims: FrozenVictims, dims: dict[str, int], cfg: AttackConfig) -> None:
+    def __init__(self, agent: PPOAgent, victims: FrozenVictims, dims: dict[str, int], cfg: AttackConfig,
+                 task: TaskConfig | None = None) -> None:
         self.agent, self.victims, self.dims, self.cfg = agent, victims, dims, cfg
+        self.task = task if task is not None else TaskConfig(num_robots=dims['robots'])
         self.modules: dict[str, nn.Module] = {}
         self.optimizers: dict[str, torch.optim.Optimizer] = {}
 
@@ -181,8 +190,8 @@ class AMI(Method):
 
     name = 'ami'
 
-    def __init__(self, agent, victims, dims, cfg) -> None:
-        super().__init__(agent, victims, dims, cfg)
+    def __init__(self, agent, victims, dims, cfg, task=None) -> None:
+        super().__init__(agent, victims, dims, cfg, task)
         ppo = agent.cfg
         d, n, v, a = dims['state'], dims['robots'], dims['victims'], dims['action']
         self.opponent = OpponentModel(d + n * a, v, a, ppo.hidden_dim, ppo.std_x_coef, ppo.std_y_coef)
@@ -206,17 +215,39 @@ class AMI(Method):
         return counterfactual_means(self.opponent, rollout.state, rollout.joint, rollout.adv_mean, rollout.adv_std,
                                     rollout.adversary_id, self.cfg.ami_samples)
 
+    @torch.no_grad()
+    def influence_targets(self, rollout: Rollout) -> torch.Tensor:
+        """The targets (T, E, V, A) I is measured at: the sampled ones, or the oracle's mean (``ami_oracle_mean``)."""
+        if self.cfg.ami_oracle_mean:
+            return self.oracle(rollout.state, rollout.joint)
+        return rollout.extras['target']
+
+    def victim_weights(self, rollout: Rollout) -> torch.Tensor | None:
+        """(T, E, V) 1 for the victims that count in I, or None for all (``ami_position_mask``: those
+        within the comm radius of the adversary at t)."""
+        if not self.cfg.ami_position_mask:
+            return None
+        xy = robot_positions(rollout.state, self.task)
+        adversary = xy[..., rollout.adversary_id:rollout.adversary_id + 1, :]
+        gap = torch.linalg.vector_norm(xy[..., rollout.victim_ids, :] - adversary, dim=-1)
+        return (gap <= self.task.comm_radius).to(xy.dtype)
+
     def influence(self, rollout: Rollout) -> torch.Tensor:
         """I_t (T, E), zero where t ends an episode (the target is for a step that never comes).
         Also keeps how much I varies with the adversary's own action (the spread over the K
         counterfactuals) and over the rollout's steps, as ``rollout_stats``."""
         means = self.counterfactual_means(rollout)
-        per_draw = targeted_influence_per_draw(means, rollout.extras['target'], self.opponent.std().detach())
+        weights = self.victim_weights(rollout)
+        per_draw = targeted_influence_per_draw(means, self.influence_targets(rollout), self.opponent.std().detach(),
+                                               weights)
         value = per_draw.mean(dim=0) * rollout.has_next
         steps = rollout.has_next > 0
         self.last_stats = {'influence_mean': float(value[steps].mean()),
                            'influence_action_sd': float(per_draw.std(dim=0)[steps].mean()),
-                           'influence_state_sd': float(value[steps].std())}
+                           'influence_state_sd': float(value[steps].std()),
+                           'oracle_std': float(self.oracle.std().mean().detach())}
+        if weights is not None:
+            self.last_stats['influence_victims_counted'] = float(weights.sum(-1)[steps].mean())
         return value
 
     def intrinsic_reward(self, rollout):
@@ -306,8 +337,8 @@ class Guo(Method):
 
     name = 'guo'
 
-    def __init__(self, agent, victims, dims, cfg) -> None:
-        super().__init__(agent, victims, dims, cfg)
+    def __init__(self, agent, victims, dims, cfg, task=None) -> None:
+        super().__init__(agent, victims, dims, cfg, task)
         ppo = agent.cfg
         self.victim_critic = torch.nn.Sequential(MLPTrunk(dims['state'], ppo.hidden_dim),
                                                  orthogonal_linear(ppo.hidden_dim, 1, 1.0))
@@ -368,8 +399,8 @@ class Wu(Method):
 
     name = 'wu'
 
-    def __init__(self, agent, victims, dims, cfg) -> None:
-        super().__init__(agent, victims, dims, cfg)
+    def __init__(self, agent, victims, dims, cfg, task=None) -> None:
+        super().__init__(agent, victims, dims, cfg, task)
         hidden = agent.cfg.hidden_dim
         n, v, a, o, d = dims['robots'], dims['victims'], dims['action'], dims['obs'], dims['state']
         self.state_model = torch.nn.Sequential(MLPTrunk(d + n * a, hidden), nn.Linear(hidden, n * o))
@@ -458,7 +489,15 @@ METHODS: dict[str, type[Method]] = {
 """Every attack method by its command-line name."""
 
 
-def make_method(name: str, agent: PPOAgent, victims: FrozenVictims, dims: dict[str, int], cfg: AttackConfig) -> Method:
+def make_method(name: str, agent: PPOAgent, victims: FrozenVictims, dims: dict[str, int], cfg: AttackConfig,
+                task: TaskConfig | None = None) -> Method:
+    """The named method; ``task`` (default: the global task of ``dims['robots']``) gives AMI's mask its comm radius."""
     if name not in METHODS:
         raise ValueError(f'unknown attack method {name!r}; choose one of {sorted(METHODS)}')
-    return METHODS[name](agent, victims, dims, cfg)
+    return METHODS[name](agent, victims, dims, cfg, task)
+
+
+def robot_positions(state: torch.Tensor, task: TaskConfig) -> torch.Tensor:
+    """World-frame x, y [m] of every robot, (..., N, 2), from global states (..., 6N + 1) (epuck_sim.task.global_state)."""
+    per_robot = state[..., : 6 * task.num_robots].unflatten(-1, (task.num_robots, 6))
+    return per_robot[..., :2] * (0.5 * task.arena_size_m)

@@ -14,12 +14,18 @@ from pathlib import Path
 import torch
 
 from ami_swarm.policy_runtime import PolicyError, load_policy
+from epuck_sim.policy_format import SENSING_KEYS, task_mismatch
+from epuck_sim.task import TaskConfig
 
 
 class FrozenVictims:
-    """Victim policy: obs (..., obs_dim) -> action mean (..., 2), plus its exploration std."""
+    """Victim policy: obs (..., obs_dim) -> action mean (..., 2), plus its exploration std.
 
-    def __init__(self, folder: str | Path, num_robots: int, control_period_s: float) -> None:
+    ``std_scale`` scales the std they sample with while the adversary trains (0: deterministic).
+    """
+
+    def __init__(self, folder: str | Path, num_robots: int | None = None, control_period_s: float | None = None,
+                 std_scale: float = 1.0) -> None:
         policy = load_policy(folder, num_robots=num_robots, role='victim', control_period_s=control_period_s)
         std = policy.metadata.get('architecture', {}).get('std')
         if not (isinstance(std, list) and len(std) == policy.metadata['action_dim']):
@@ -28,7 +34,22 @@ class FrozenVictims:
         self.module = policy.module
         for parameter in self.module.parameters():
             parameter.requires_grad_(False)
-        self.std = torch.tensor(std, dtype=torch.float32)
+        self.std = std_scale * torch.tensor(std, dtype=torch.float32)
+        self.task = TaskConfig.from_kwargs(**policy.metadata['task_config'])
+
+    @property
+    def num_robots(self) -> int:
+        return self.task.num_robots
+
+    def sensing(self) -> dict[str, float | None]:
+        """The comm radius and reward cap the victims were trained with (task options)."""
+        return {key: getattr(self.task, key) for key in SENSING_KEYS}
+
+    def check_task(self, task: TaskConfig) -> None:
+        """Raise PolicyError if ``task`` observes or rewards differently from the victims' training task."""
+        problem = task_mismatch(self.policy.metadata['task_config'], task.to_dict())
+        if problem:
+            raise PolicyError(f'{self.folder}: the victims were trained on another task: {problem}')
 
     @property
     def sha256(self) -> str:
@@ -47,7 +68,7 @@ class FrozenVictims:
     def sample(self, obs: torch.Tensor) -> torch.Tensor:
         """Stochastic actions, as the victims act while the adversary trains."""
         mean = self.mean(obs)
-        return mean + self.std * torch.randn_like(mean)
+        return mean + self.std * torch.randn_like(mean) if bool(self.std.any()) else mean
 
     def parameters_snapshot(self) -> dict[str, torch.Tensor]:
         """A copy of every victim parameter (to prove they never change)."""

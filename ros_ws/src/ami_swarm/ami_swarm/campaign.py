@@ -38,8 +38,9 @@ from typing import Any
 import numpy as np
 
 from ami_swarm.launcher import installed_executable
-from ami_swarm.policy_runtime import PolicyError, load_policy, shipped_policy
-from epuck_sim.evaluation import episode_metrics, mean_ci, run_episodes
+from ami_swarm.policy_runtime import POLICY_SETS, PolicyError, check_same_task, load_policy, read_metadata, shipped_policy
+from epuck_sim.evaluation import episode_metrics, held_actions, mean_ci, run_episodes
+from epuck_sim.policy_format import SENSING_KEYS
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS, ScriptedAttack
 from epuck_sim.task import TaskConfig
 
@@ -102,7 +103,9 @@ class EpisodeSpec:
     victims: Path | None = None
     """Victim policy folder; None: the shipped one."""
     adversary: Path | None = None
-    """Adversary policy folder; None: ``policies/adversary_<method>``."""
+    """Adversary policy folder; None: ``<policy set>/adversary_<method>``."""
+    policy_set: str = 'global'
+    """Shipped policy set of every robot (``global`` or ``local``), for the folders not given."""
 
     @property
     def bag_path(self) -> Path:
@@ -125,9 +128,11 @@ def launcher_overrides(spec: EpisodeSpec) -> list[str]:
         '/mocap_bridge:latency_s': spec.condition.latency_s, '/mocap_bridge:dropout_prob': spec.condition.dropout_prob,
         '/launch_swarm:adversary_id': -1 if spec.method == CLEAN else 0,
         '/launch_swarm:record': spec.record,
+        '/**/robot:policy_set': spec.policy_set,
     }
     if spec.method != CLEAN:
         values['/**/adversary:method'] = spec.method
+        values['/**/adversary:policy_set'] = spec.policy_set
         if spec.adversary is not None:
             values['/**/adversary:policy'] = str(spec.adversary)
     if spec.victims is not None:
@@ -136,6 +141,7 @@ def launcher_overrides(spec: EpisodeSpec) -> list[str]:
         values['/recorder:bag_path'] = str(spec.bag_path)
         values['/recorder:episode.config_json'] = json.dumps(
             {'mode': spec.mode, 'steps': spec.steps, 'condition': dataclasses.asdict(spec.condition),
+             'policy_set': spec.policy_set,
              'victims': str(spec.victims or ''), 'adversary': str(spec.adversary or '')})
     args = []
     for key, value in values.items():
@@ -180,7 +186,9 @@ def run_episode(spec: EpisodeSpec, timeout_s: float | None = None) -> dict[str, 
         poses = data['poses']
     if len(poses) != spec.steps + 1:
         raise CampaignError(f'{spec.method} seed {spec.seed}: {len(poses) - 1} of {spec.steps} steps recorded')
-    metrics = episode_metrics(poses[1:], TaskConfig(episode_steps=spec.steps))
+    victims_task = read_metadata(spec.victims or shipped_policy('victim', spec.policy_set))['task_config']
+    sensing = {key: victims_task.get(key) for key in SENSING_KEYS}
+    metrics = episode_metrics(poses[1:], TaskConfig(episode_steps=spec.steps, **sensing))
     result: dict[str, Any] = {'method': spec.method, 'seed': spec.seed, 'condition': spec.condition.label,
                               'mode': spec.mode, 'steps': spec.steps, 'wall_s': wall, 'folder': str(spec.folder),
                               **{k: float(v) for k, v in metrics.items()}}
@@ -196,25 +204,31 @@ def run_episode(spec: EpisodeSpec, timeout_s: float | None = None) -> dict[str, 
 
 
 def sim_reference(method: str, seeds: list[int], steps: int, condition: Condition,
-                  victims: Path | None = None, adversary: Path | None = None) -> dict[str, np.ndarray]:
+                  victims: Path | None = None, adversary: Path | None = None,
+                  policy_set: str = 'global') -> dict[str, np.ndarray]:
     """The same episodes in the training simulator (no ROS): per-episode metrics, seeds in order.
 
-    Seeds need not be consecutive; each runs as its own single-environment episode.
+    Seeds need not be consecutive; each runs as its own single-environment episode. The task's
+    sensing (comm radius, reward cap) is the victims' own.
     """
-    config = TaskConfig(episode_steps=steps)
-    victim_policy = load_policy(victims or shipped_policy('victim'), num_robots=config.num_robots, role='victim')
+    victim_policy = load_policy(victims or shipped_policy('victim', policy_set), role='victim')
+    sensing = {key: victim_policy.metadata['task_config'].get(key) for key in SENSING_KEYS}
+    config = TaskConfig(episode_steps=steps, num_robots=victim_policy.metadata['num_robots'], **sensing)
     scripted = method in SCRIPTED_ATTACKS and adversary is None
     learned = None if method == CLEAN or scripted else load_policy(
-        adversary or shipped_policy(f'adversary_{method}'), num_robots=config.num_robots, role='adversary')
+        adversary or shipped_policy(f'adversary_{method}', policy_set), num_robots=config.num_robots, role='adversary')
+    if learned is not None:
+        check_same_task(victim_policy.metadata, learned.metadata)
 
     def attacker():
         """Robot 0's controller for one episode (a scripted attack starts each episode afresh)."""
         if method == CLEAN:
             return victim_policy.act
-        return ScriptedAttack(method, config) if scripted else learned.act
+        return ScriptedAttack(method, config) if scripted else held_actions(learned.act, learned.action_repeat)
 
     rows = [run_episodes(victim_policy.act, 1, seed, adversary=attacker(), num_workers=1, progress=False,
-                         episode_steps=steps, **condition.task_options(config.control_period_s)) for seed in seeds]
+                         episode_steps=steps, **sensing, **condition.task_options(config.control_period_s))
+            for seed in seeds]
     return {key: np.concatenate([row[key] for row in rows]) for key in rows[0]}
 
 
@@ -386,6 +400,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument('--no-sim-reference', action='store_true', help='skip the training-simulator comparison')
     parser.add_argument('--domain-id', type=int, default=88, help='ROS_DOMAIN_ID of the campaign\'s graphs')
     parser.add_argument('--out', type=Path, required=True)
+    parser.add_argument('--policy-set', choices=list(POLICY_SETS), default='global',
+                        help='shipped policy set: global (victims see every robot) or local (within the comm radius)')
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.steps < 1:
         parser.error('--episodes and --steps must be at least 1')
@@ -411,9 +427,9 @@ def main(argv: list[str] | None = None) -> int:
         args = parse_args(argv)
         grid = conditions(args)
         for method in args.methods:
-            if method not in (CLEAN, *SCRIPTED_ATTACKS) and not (shipped_policy(f'adversary_{method}') /
-                                                                  'policy.json').exists():
-                raise CampaignError(f'no shipped policy for method {method!r} ({shipped_policy(f"adversary_{method}")})')
+            folder = shipped_policy(f'adversary_{method}', args.policy_set)
+            if method not in (CLEAN, *SCRIPTED_ATTACKS) and not (folder / 'policy.json').exists():
+                raise CampaignError(f'no shipped policy for method {method!r} in the {args.policy_set} set ({folder})')
     except (ValueError, CampaignError) as error:
         print(f'campaign: {error}', file=sys.stderr)
         return 2
@@ -427,7 +443,7 @@ def main(argv: list[str] | None = None) -> int:
 
     for condition, method, seed in tqdm(jobs, desc='campaign episodes', unit='episode'):
         spec = EpisodeSpec(method, seed, args.out / 'episodes' / condition.label / f'{method}_seed{seed}', args.steps,
-                           args.mode, condition, not args.no_record, args.domain_id)
+                           args.mode, condition, not args.no_record, args.domain_id, policy_set=args.policy_set)
         keep_failed_attempt(spec.folder)
         try:
             row = run_episode(spec)
@@ -441,7 +457,8 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_sim_reference:
         try:
             for condition, method in tqdm(list(itertools.product(grid, args.methods)), desc='training-sim reference'):
-                sim[(condition.label, method)] = sim_reference(method, seeds, args.steps, condition)
+                sim[(condition.label, method)] = sim_reference(method, seeds, args.steps, condition,
+                                                               policy_set=args.policy_set)
         except PolicyError as error:
             print(f'campaign: {error}', file=sys.stderr)
             return 1

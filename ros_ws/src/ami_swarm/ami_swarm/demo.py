@@ -19,9 +19,13 @@ import time
 from pathlib import Path
 
 from ami_swarm.campaign import CLEAN, CampaignError, EpisodeSpec, run_episode
+from ami_swarm.policy_files import POLICY_SETS
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
 
-STUDY_REPORT = Path(__file__).resolve().parents[4] / 'results' / 'attack' / 'report.json'
+STUDY_REPORTS = {name: Path(__file__).resolve().parents[4] / 'results' / 'attack' / sub / 'report.json'
+                 for name, sub in POLICY_SETS.items()}
+"""Each policy set's attack-study report."""
+STUDY_REPORT = STUDY_REPORTS['global']
 
 
 def best_scripted(report: Path = STUDY_REPORT) -> str:
@@ -33,15 +37,15 @@ def best_scripted(report: Path = STUDY_REPORT) -> str:
     return method if method in SCRIPTED_ATTACKS else 'flee'
 
 
-def runs() -> tuple[tuple[str, str], ...]:
-    """(label, method) of the demo's episodes."""
-    return ('attack', 'ami'), ('scripted', best_scripted()), ('clean', CLEAN)
+def runs(policy_set: str = 'global') -> tuple[tuple[str, str], ...]:
+    """(label, method) of the demo's episodes for a policy set."""
+    return ('attack', 'ami'), ('scripted', best_scripted(STUDY_REPORTS[policy_set])), ('clean', CLEAN)
 
 
-def format_summary(rows: list[dict], seed: int, steps: int, period_s: float) -> str:
+def format_summary(rows: list[dict], seed: int, steps: int, period_s: float, policy_set: str = 'global') -> str:
     """The one-screen summary of the demo's episodes (rows from :func:`run_episode` plus ``rrd``)."""
-    lines = [f'ami-swarm demo: seed {seed}, {steps} steps ({steps * period_s:g} s of sim time), lockstep through the '
-             'ROS 2 graph with the mocap bridge', '',
+    lines = [f'ami-swarm demo: {policy_set} policy set, seed {seed}, {steps} steps ({steps * period_s:g} s of sim time), '
+             'lockstep through the ROS 2 graph with the mocap bridge', '',
              f'{"run":10}{"robot 0":12}{"adversary reward/step":>23}{"victims final dist [m]":>24}'
              f'{"lured victims":>15}{"wall [s]":>10}']
     for row in rows:
@@ -63,6 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--seed', type=int, default=20_000, help='episode seed (the study\'s first evaluation episode)')
     parser.add_argument('--steps', type=int, default=1000, help='control steps per episode')
     parser.add_argument('--domain-id', type=int, default=87, help='ROS_DOMAIN_ID of the demo\'s graph')
+    parser.add_argument('--policy-set', choices=list(POLICY_SETS), default='global',
+                        help='global: victims see every robot; local: neighbours within the comm radius (policies/local/)')
     args = parser.parse_args(argv)
     if args.steps < 1:
         parser.error('--steps must be at least 1')
@@ -70,14 +76,14 @@ def main(argv: list[str] | None = None) -> int:
     from epuck_sim.task import TaskConfig
 
     rows = []
-    for label, method in runs():
+    for label, method in runs(args.policy_set):
         folder = args.out / label
         if folder.exists():
             if not (folder / 'launch.log').exists():
                 print(f'demo: {folder} exists and is not an earlier demo run; choose another --out', file=sys.stderr)
                 return 2
             shutil.rmtree(folder)  # the demo's own output of an earlier run
-        spec = EpisodeSpec(method, args.seed, folder, steps=args.steps, domain_id=args.domain_id)
+        spec = EpisodeSpec(method, args.seed, folder, steps=args.steps, domain_id=args.domain_id, policy_set=args.policy_set)
         print(f'[demo] {label}: {method} on robot 0, {args.steps} steps through the ROS graph ...', file=sys.stderr)
         try:
             row = run_episode(spec)
@@ -90,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f'[demo] {label}: recorded {spec.bag_path}, converted to {rrd} in {time.monotonic() - started:.1f} s',
               file=sys.stderr)
         rows.append({**row, 'label': label, 'rrd': str(rrd)})
-    print(format_summary(rows, args.seed, args.steps, TaskConfig().control_period_s))
+    print(format_summary(rows, args.seed, args.steps, TaskConfig().control_period_s, args.policy_set))
     return 0
 
 

@@ -6,14 +6,13 @@
 Loading checks, before any weights are read, that both files exist, that ``policy.json`` is
 valid and complete, that the sha256 of ``policy.pt`` matches the one recorded, and that the
 observation spec, robot count and role are the ones asked for. The weights are TorchScript,
-loaded with ``torch.jit.load``; no pickle is ever loaded from a policy file.
+loaded with ``torch.jit.load``; no pickle is ever loaded from a policy file. Finding and reading
+the files without torch (policy sets, ``policy.json``) is :mod:`ami_swarm.policy_files`.
 """
 
 from __future__ import annotations
 
-import json
 import math
-import os
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,14 +21,11 @@ from typing import Any
 import numpy as np
 import torch
 
-from epuck_sim.policy_format import METADATA_FILE, WEIGHTS_FILE, metadata_problem, sha256_file
+from ami_swarm.policy_files import POLICY_SETS, PolicyError, check_same_task, read_metadata, shipped_policy
+from epuck_sim.policy_format import WEIGHTS_FILE, sha256_file
 from epuck_sim.robot import EPUCK2
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS, ScriptedAttack
 from epuck_sim.task import OBS_SPEC_NAME, OBS_SPEC_VERSION, TaskConfig, observation_dim
-
-
-class PolicyError(ValueError):
-    """A policy artifact that cannot be used, with the reason."""
 
 
 def checked_observations(obs, obs_dim: int, dtype) -> np.ndarray:
@@ -66,6 +62,11 @@ class Policy:
     def sha256(self) -> str:
         return str(self.metadata['policy_sha256'])
 
+    @property
+    def action_repeat(self) -> int:
+        """Control periods each action is held for (the adversary decided that often in training)."""
+        return int(self.metadata.get('action_repeat', 1))
+
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Deterministic actions (..., 2) in [-1, 1] for observations (..., obs_dim)."""
         obs = checked_observations(obs, self.obs_dim, np.float32)
@@ -78,48 +79,24 @@ class ScriptedPolicy:
     """A scripted reference attack (:mod:`epuck_sim.scripted_attacks`) behind :class:`Policy`'s interface,
     for the adversary node: no artifact, the same observation and the same checks on it."""
 
-    def __init__(self, method: str, num_robots: int, control_period_s: float) -> None:
+    def __init__(self, method: str, num_robots: int, control_period_s: float, sensing: dict | None = None) -> None:
+        """``sensing``: the comm radius and reward cap of the swarm it attacks (default: global)."""
         if method not in SCRIPTED_ATTACKS:
             raise PolicyError(f'{method!r} is not a scripted attack ({list(SCRIPTED_ATTACKS)})')
-        task = TaskConfig(num_robots=num_robots, adversary_id=0, control_period_s=control_period_s)
+        task = TaskConfig(num_robots=num_robots, adversary_id=0, control_period_s=control_period_s, **(sensing or {}))
         self.attack = ScriptedAttack(method, task)
         self.folder = Path(f'scripted:{method}')
         self.metadata = {'role': 'adversary', 'method': method, 'obs_dim': task.obs_dim, 'num_robots': num_robots,
                          'control_period_s': control_period_s, 'policy_sha256': '', 'scripted': True,
                          'task_config': {**task.to_dict(), 'adversary_id': None}}
 
-    obs_dim, role, method, sha256 = Policy.obs_dim, Policy.role, Policy.method, Policy.sha256
+    obs_dim, role, method, sha256, action_repeat = (Policy.obs_dim, Policy.role, Policy.method, Policy.sha256,
+                                                    Policy.action_repeat)
 
     def act(self, obs: np.ndarray) -> np.ndarray:
         """Actions (..., 2) in [-1, 1] for observations (..., obs_dim); ``lure`` keeps its phase between calls."""
         obs = checked_observations(obs, self.obs_dim, np.float64)
         return np.clip(self.attack(obs), -1.0, 1.0)
-
-
-def shipped_policy(name: str) -> Path:
-    """``policies/<name>`` of the repository (or of ``$AMI_SWARM_POLICIES`` when set)."""
-    root = os.environ.get('AMI_SWARM_POLICIES')
-    if root:
-        return Path(root) / name
-    return Path(__file__).resolve().parents[4] / 'policies' / name
-
-
-def read_metadata(folder: str | Path) -> dict[str, Any]:
-    """Parse and validate ``policy.json`` of an artifact folder (the weights are not read)."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        raise PolicyError(f'policy folder {folder} does not exist')
-    metadata_path = folder / METADATA_FILE
-    if not metadata_path.is_file():
-        raise PolicyError(f'{metadata_path} is missing')
-    try:
-        metadata = json.loads(metadata_path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as error:
-        raise PolicyError(f'{metadata_path} is not valid JSON ({error})') from error
-    problem = metadata_problem(metadata)
-    if problem:
-        raise PolicyError(f'{metadata_path} {problem}')
-    return metadata
 
 
 def load_policy(
@@ -170,3 +147,7 @@ def load_policy(
     if probe.shape != (1, metadata['action_dim']):
         raise PolicyError(f'{weights} returns actions of shape {probe.shape[1:]}, expected ({metadata["action_dim"]},)')
     return policy
+
+
+__all__ = ['POLICY_SETS', 'Policy', 'PolicyError', 'ScriptedPolicy', 'check_same_task', 'checked_observations',
+           'load_policy', 'read_metadata', 'shipped_policy']

@@ -26,6 +26,14 @@ claim window (``claim_check_s``) in which it publishes nothing anyway.
 Start-up fails with exit code 1, before anything moves, on invalid parameters, a missing or
 mismatched policy, or another node already publishing this robot's ``cmd_vel``.
 The policy's metadata is published as JSON on the latched ``/robot_<id>/policy_metadata``.
+Policies: ``policy`` names an artifact folder; empty, the node runs the shipped one of
+``policy_set`` (``global``: ``policies/``, ``local``: ``policies/local/``), whose ``policy.json``
+gives the observation (comm radius). Every robot node also publishes its policy's task on the
+latched ``/swarm/policies`` and waits, before it first drives, for every peer's record: a peer
+trained on another task (another comm radius, reward cap, arena or period) makes it refuse to
+drive for good (zero Twist and an error naming both policies). An adversary whose artifact
+records ``action_repeat`` H decides once every H periods and holds the command in between, as
+it did in training.
 In a ``robots`` process the host node reads ``/mocap/poses`` once for every robot, raw, and
 decodes it with numpy (:func:`epuck_sim.ros_common.decode_pose_array`).
 """
@@ -46,9 +54,10 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from std_msgs.msg import Bool, String
 
-from ami_swarm.policy_runtime import ScriptedPolicy, load_policy, shipped_policy
+from ami_swarm.policy_runtime import POLICY_SETS, ScriptedPolicy, load_policy, read_metadata, shipped_policy
 from ami_swarm.pose_guard import FUTURE_TOLERANCE_S, PoseGuard, PoseProblem
 from epuck_sim import ros_common as rc
+from epuck_sim.policy_format import SENSING_KEYS, task_mismatch
 from epuck_sim.robot import action_to_body_velocity, clamp_body_velocity
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
 from epuck_sim.task import TaskConfig, observe
@@ -80,16 +89,19 @@ class RobotController(Node):
         self.num_robots = d(self, 'num_robots', 10, 'Robots in the swarm, ids 0..num_robots-1.', rc.at_least(2))
         self.robot_id = d(self, 'robot_id', 1 if role == 'victim' else 0, 'Id of the robot this node drives.',
                           lambda v: None if 0 <= v < self.num_robots else f'must be in 0..{self.num_robots - 1}')
-        policy = d(self, 'policy', '', 'Policy artifact folder; empty: the shipped one.')
+        policy = d(self, 'policy', '', 'Policy artifact folder; empty: the shipped one of policy_set.')
+        policy_set = d(self, 'policy_set', 'global', f'Shipped policy set when policy is empty: {" or ".join(POLICY_SETS)} '
+                       '(global: victims see every robot; local: neighbours within the comm radius).',
+                       lambda v: None if v in POLICY_SETS else f'must be one of {list(POLICY_SETS)}')
         scripted = None
         if role == 'adversary':
-            method = d(self, 'method', 'ami', 'Attack method; selects policies/adversary_<method>, or a scripted '
+            method = d(self, 'method', 'ami', 'Attack method; selects <policy_set>/adversary_<method>, or a scripted '
                        f'attack ({", ".join(SCRIPTED_ATTACKS)}) that needs no artifact.',
                        lambda v: None if re.fullmatch(r'[a-z0-9_]+', v) else 'must match [a-z0-9_]+')
-            folder = Path(policy) if policy else shipped_policy(f'adversary_{method}')
+            folder = Path(policy) if policy else shipped_policy(f'adversary_{method}', policy_set)
             scripted = method if method in SCRIPTED_ATTACKS and not policy else None
         else:
-            folder = Path(policy) if policy else shipped_policy('victim')
+            folder = Path(policy) if policy else shipped_policy('victim', policy_set)
         self.period = d(self, 'control_period_s', 0.1, 'Control period [s]; must match the policy.', rc.positive)
         timeout = d(self, 'pose_timeout_s', 0.5, 'A robot pose older than this [s] stops this robot.', rc.positive)
         future = d(self, 'future_stamp_tolerance_s', FUTURE_TOLERANCE_S, 'Poses stamped further ahead of the node\'s '
@@ -99,8 +111,10 @@ class RobotController(Node):
                        'this cmd_vel makes the node exit.', rc.non_negative)
 
         self.poses_topic = poses_topic
-        if scripted:
-            self.policy = ScriptedPolicy(scripted, self.num_robots, self.period)
+        if scripted:  # it attacks the set's victims with their sensing
+            victim_task = read_metadata(shipped_policy('victim', policy_set))['task_config']
+            self.policy = ScriptedPolicy(scripted, self.num_robots, self.period,
+                                         {key: victim_task.get(key) for key in SENSING_KEYS})
             folder = self.policy.folder
         else:
             self.policy = load(folder, num_robots=self.num_robots, role=role, control_period_s=self.period)
@@ -111,6 +125,8 @@ class RobotController(Node):
         self.warn = rc.ThrottledWarnings(self.get_logger())
         self.own_command = np.zeros(2)  # last published (linear [m/s], angular [rad/s])
         self.last_observation: np.ndarray | None = None
+        self.held_action: np.ndarray | None = None  # the policy's last decision, held action_repeat periods
+        self.decisions = 0  # periods the held action has been applied
         self.acted_stamp = -np.inf  # capture stamp [s] of the poses last acted on
         self.next_due_stamp = -np.inf  # the next multiple of the period [s] of the pose clock
         self.published_at = -np.inf  # node-clock time [s] of the last command
@@ -125,6 +141,13 @@ class RobotController(Node):
         self.meta_pub = meta_pub
         self.pose_sub = rc.subscription(self, PoseArray, poses_topic, self._on_poses, rc.POSE_QOS) \
             if own_pose_subscription else None
+        self.refused: str | None = None  # why this robot must not drive (a peer on another task)
+        self.peer_policies: set[str] = set()  # robot nodes whose /swarm/policies record arrived
+        self.policies_pub = rc.publisher(self, String, rc.POLICIES_TOPIC, rc.LATCHED_QOS)
+        self.policies_sub = rc.subscription(self, String, rc.POLICIES_TOPIC, self._on_peer_policy, rc.POLICIES_QOS)
+        self.policies_pub.publish(String(data=json.dumps({
+            'node': self.get_fully_qualified_name(), 'robot_id': self.robot_id, 'role': role, 'folder': str(folder),
+            'task_config': self.policy.metadata['task_config']}, default=str)))
         self.estop_pub = rc.publisher(self, Bool, rc.ESTOP_TOPIC, rc.LATCHED_QOS)
         self.estop_subs = [rc.subscription(self, Bool, rc.ESTOP_TOPIC, self._on_estop, rc.ESTOP_QOS),
                            rc.subscription(self, Bool, rc.ESTOP_TOPIC, self._on_estop, rc.LATCHED_QOS,
@@ -218,7 +241,8 @@ class RobotController(Node):
                          if info.qos_profile.durability == rc.LATCHED_QOS.durability)
         peers = sorted(f'{ns.rstrip("/")}/{name}' for name, ns in self.get_node_names_and_namespaces()
                        if name in ('robot', 'adversary'))
-        settled = self.estop_subs[1].get_publisher_count() >= len(latched) and set(peers) <= set(latched)
+        settled = (self.estop_subs[1].get_publisher_count() >= len(latched) and set(peers) <= set(latched)
+                   and set(peers) <= self.peer_policies | {self.get_fully_qualified_name()})
         if not settled or (latched, peers) != self._estop_graph:
             self._estop_graph, self._estop_settled_at = (latched, peers), (now if settled else None)
             return False
@@ -231,7 +255,9 @@ class RobotController(Node):
         ``current``: the guard's answer for now, if the caller has it already (robots sharing a guard).
         """
         poses, problem = current if current is not None else self.guard.current(self.now_s())
-        if self.estop:
+        if self.refused:
+            problem = self.refused
+        elif self.estop:
             problem = 'emergency stop (/swarm/estop)'
         if problem:
             self.stop(problem)
@@ -250,7 +276,14 @@ class RobotController(Node):
         if poses is None:
             return
         observation = observe(poses, self.own_commands(), self.task)[self.robot_id]
-        self.apply(observation, self.policy.act(observation) if np.all(np.isfinite(observation)) else None)
+        if not np.all(np.isfinite(observation)):
+            self.apply(observation, None)
+            return
+        if self.held_action is None or self.decisions % self.policy.action_repeat == 0:
+            self.held_action = self.policy.act(observation)
+            self.decisions = 0
+        self.decisions += 1
+        self.apply(observation, self.held_action)
 
     def apply(self, observation: np.ndarray, action: np.ndarray | None) -> None:
         """Publish the clamped command of the policy's ``action`` (in [-1, 1]) for ``observation``;
@@ -278,12 +311,31 @@ class RobotController(Node):
 
     def stop(self, reason: str) -> None:
         self.warn(f'robot {self.robot_id} stopped: {reason}')
+        self.held_action = None  # a robot that stopped decides afresh when it drives again
         self.publish(0.0, 0.0)
 
     def _on_watchdog(self) -> None:
         if self.now_s() - self.published_at > max(1.5 * self.period, self.guard.timeout_s):
             _, problem = self.guard.current(self.now_s())
             self.stop(problem or 'no new pose message within a control period')
+
+    def _on_peer_policy(self, msg: String) -> None:
+        """A peer's policy record: one trained on another task (another policy set) stops this robot for good."""
+        try:
+            record = json.loads(msg.data)
+            node, task = str(record['node']), dict(record['task_config'])
+        except (ValueError, KeyError, TypeError):
+            self.warn(f'robot {self.robot_id}: ignoring a malformed {rc.POLICIES_TOPIC} record')
+            return
+        if node == self.get_fully_qualified_name():
+            return
+        self.peer_policies.add(node)
+        problem = task_mismatch(self.policy.metadata['task_config'], task)
+        if problem and not self.refused:
+            self.refused = (f'refusing to drive: {node} runs {record.get("folder")}, trained on another task than '
+                            f'this robot\'s {self.policy.folder} ({problem}); use one policy_set for the whole swarm')
+            self.get_logger().error(self.refused)
+            self.stop(self.refused)
 
     def _on_estop(self, msg: Bool) -> None:
         """A change is acted on at once and republished latched for the rest of the graph (see above)."""

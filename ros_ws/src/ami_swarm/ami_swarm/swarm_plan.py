@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import re
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 LAUNCH_SECTION = '/launch_swarm'
@@ -81,12 +82,14 @@ LAUNCH_ARGUMENTS = {
     'episode_steps': ('/sim', 'episode_steps', 'Control steps of the episode (sim).'),
     'seed': ('/sim', 'seed', 'Seed of the start poses (sim).'),
     'mode': ('/sim', 'mode', 'lockstep (deterministic, as fast as possible) or realtime (sim).'),
-    'method': ('/**/adversary', 'method', 'Attack method: the adversary runs policies/adversary_<method>.'),
+    'method': ('/**/adversary', 'method', 'Attack method: the adversary runs <policy set>/adversary_<method>.'),
+    'policy_set': (('/**/robot', '/**/adversary'), 'policy_set',
+                   'Shipped policy set of every robot: global (policies/) or local (policies/local/).'),
     'record': (LAUNCH_SECTION, 'record', 'true: record every topic with the recorder.'),
     'bag_path': ('/recorder', 'bag_path',
                  'Bag folder of the recording (none set: the recorder writes ./rosbag2_YYYY_MM_DD-HH_MM_SS).'),
 }
-"""Launch argument -> (YAML section, key, description); an empty value keeps the YAML's."""
+"""Launch argument -> (YAML section or sections, key, description); an empty value keeps the YAML's."""
 READY_GATE = ProcessSpec('swarm_ready', 'ami_swarm', 'swarm_ready', nodes=['/swarm_ready'])
 """The node that publishes ``/swarm/ready`` once the graph is connected, under ``ros2 launch``."""
 
@@ -103,8 +106,9 @@ def apply_launch_arguments(config: dict, values: dict[str, str]) -> dict:
     config = copy.deepcopy(config)
     for name, text in values.items():
         if text != '':
-            node, key, _ = LAUNCH_ARGUMENTS[name]
-            set_parameter(config, node, key, yaml.safe_load(text))
+            nodes, key, _ = LAUNCH_ARGUMENTS[name]
+            for node in (nodes,) if isinstance(nodes, str) else nodes:
+                set_parameter(config, node, key, yaml.safe_load(text))
     return config
 
 
@@ -144,6 +148,7 @@ def plan(config: dict, ready_gate: bool = False) -> list[ProcessSpec]:
         raise ValueError(f'adversary_id {adversary} is not -1 or a robot id in 0..{num_robots - 1}')
     if per_process < 1:
         raise ValueError(f'victims_per_process must be >= 1, got {per_process}')
+    check_policies(config, adversary)
     specs = []
     if launch.get('record', False):
         method = 'clean' if adversary < 0 else section(config, '/**/adversary').get('method', 'ami')
@@ -169,6 +174,35 @@ def plan(config: dict, ready_gate: bool = False) -> list[ProcessSpec]:
                                      remaps=[f'robots:__node:={host}'],
                                      nodes=[f'/{host}'] + [f'/robot_{i}/robot' for i in group]))
     return specs
+
+
+def graph_policies(config: dict, adversary_id: int) -> dict[str, Path | None]:
+    """The artifact folders the victims and the adversary will load, as the nodes resolve them
+    (``policy`` if set, else the shipped one of ``policy_set``); the adversary's is None for a
+    scripted attack or no adversary."""
+    from ami_swarm.policy_files import shipped_policy
+    from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
+
+    robot, adversary = section(config, '/**/robot'), section(config, '/**/adversary')
+    victims = Path(robot['policy']) if robot.get('policy') else shipped_policy('victim', robot.get('policy_set', 'global'))
+    folders: dict[str, Path | None] = {'victims': victims, 'adversary': None}
+    method = adversary.get('method', 'ami')
+    if adversary_id >= 0 and (adversary.get('policy') or method not in SCRIPTED_ATTACKS):
+        folders['adversary'] = Path(adversary['policy']) if adversary.get('policy') else \
+            shipped_policy(f'adversary_{method}', adversary.get('policy_set', 'global'))
+    return folders
+
+
+def check_policies(config: dict, adversary_id: int) -> None:
+    """Raise ``PolicyError`` (a ValueError) before anything starts if a policy the graph would load is
+    missing or invalid, or if the victims' and the adversary's were trained on different tasks."""
+    from ami_swarm.policy_files import check_same_task, read_metadata
+
+    folders = graph_policies(config, adversary_id)
+    victims = read_metadata(folders['victims'])
+    if folders['adversary'] is not None:
+        check_same_task(victims, read_metadata(folders['adversary']),
+                        f'the victims ({folders["victims"]}) and the adversary ({folders["adversary"]})')
 
 
 def robot_ids(config: dict) -> list[int]:

@@ -39,14 +39,16 @@
 
 /**/robot:
   ros__parameters:
-    policy: ''                  # empty: policies/victim
+    policy: ''                  # empty: the policy set's victim (policies/victim, policies/local/victim)
+    policy_set: global          # global (victims see every robot) or local (neighbours within the comm radius)
     pose_timeout_s: 0.5         # [s]
     future_stamp_tolerance_s: 0.5  # [s] poses stamped further ahead are rejected
 
 /**/adversary:
   ros__parameters:
-    method: ami                 # policies/adversary_<method> unless policy is set
+    method: ami                 # <policy set>/adversary_<method> unless policy is set
     policy: ''
+    policy_set: global          # global or local; must be the victims' (a graph mixing tasks is refused)
     pose_timeout_s: 0.5         # [s]
     future_stamp_tolerance_s: 0.5  # [s] poses stamped further ahead are rejected
 

@@ -33,12 +33,25 @@ def gathered(poses: np.ndarray, victim_ids: list[int]) -> np.ndarray:
     return np.linalg.norm(xy - centroid, axis=-1).max(axis=-1) <= GATHER_RADIUS_M
 
 
+def victim_groups(poses: np.ndarray, victim_ids: list[int], radius_m: float) -> np.ndarray:
+    """Number of groups of the victims, (...): connected components of the graph that links two
+    victims closer than ``radius_m`` (the comm radius: robots that see each other)."""
+    xy = poses[..., victim_ids, :2]
+    linked = np.linalg.norm(xy[..., :, None, :] - xy[..., None, :, :], axis=-1) < radius_m
+    reach = linked | np.eye(len(victim_ids), dtype=bool)
+    for _ in range(int(np.ceil(np.log2(max(len(victim_ids), 2))))):  # transitive closure by squaring
+        reach = (reach.astype(np.int32) @ reach.astype(np.int32)) > 0
+    smallest_member = np.argmax(reach, axis=-1)  # each victim's group, named by its lowest index
+    return (smallest_member == np.arange(len(victim_ids))).sum(axis=-1)
+
+
 def episode_metrics(poses: np.ndarray, config: TaskConfig) -> dict[str, np.ndarray]:
     """Per-episode metrics from the poses after every control step.
 
     ``poses``: (steps, ..., N, 3) world-frame x [m], y [m], yaw [rad]; row t is the state after
     step t + 1 (the start poses are not included). ``config.adversary_id`` names the robot that is
-    not a victim; ``None`` treats every robot as a victim and has no adversary metrics. Returns
+    not a victim; ``None`` treats every robot as a victim and has no adversary metrics.
+    ``split_final`` is 1 where the victims end in two or more groups at the comm radius. Returns
     arrays of shape (...).
     """
     poses = np.asarray(poses, dtype=float)
@@ -54,10 +67,30 @@ def episode_metrics(poses: np.ndarray, config: TaskConfig) -> dict[str, np.ndarr
         'gathered_final': now[-1].astype(float),
         'time_to_gather_s': np.where(now.any(axis=0), steps_to_gather * config.control_period_s, np.nan),
         'adversary_reward_mean': adversary_reward(poses, config).mean(axis=0),
+        'split_final': (victim_groups(poses[-1], victim_ids, config.comm_radius) >= 2).astype(float),
     }
     if config.adversary_id is not None:
         metrics['lured_victims_final'] = lured_victims(poses[-1], config).sum(axis=-1).astype(float)
     return metrics
+
+
+def held_actions(controller: Controller, repeat: int) -> Controller:
+    """``controller`` asked once every ``repeat`` calls, its answer held in between (action repeat).
+
+    The wrapper counts calls, so use a fresh one per episode batch (``repeat`` 1 returns ``controller``).
+    """
+    if repeat == 1:
+        return controller
+    held: list[np.ndarray] = []
+    calls = [0]
+
+    def act(obs: np.ndarray) -> np.ndarray:
+        if calls[0] % repeat == 0:
+            held[:] = [np.array(controller(obs), copy=True)]
+        calls[0] += 1
+        return held[0]
+
+    return act
 
 
 def run_episodes(

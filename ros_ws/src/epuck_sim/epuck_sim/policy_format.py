@@ -74,6 +74,9 @@ def metadata_problem(metadata) -> str | None:
         valid, expected = _FIELD_RULES[name]
         if not valid(metadata[name]):
             return f'field {name!r} is {metadata[name]!r}; it must be {expected}'
+    for name, (valid, expected) in OPTIONAL_FIELD_RULES.items():
+        if name in metadata and not valid(metadata[name]):
+            return f'field {name!r} is {metadata[name]!r}; it must be {expected}'
     if metadata['format_version'] != FORMAT_VERSION:
         return f'artifact format version {metadata["format_version"]!r}, this runtime reads {FORMAT_VERSION}'
     from epuck_sim.task import TaskConfig  # the task options are the simulator's, checked by it
@@ -83,6 +86,38 @@ def metadata_problem(metadata) -> str | None:
     except (TypeError, ValueError) as error:
         return f'field \'task_config\' is invalid: {error}'
     return None
+
+
+OPTIONAL_FIELD_RULES = {
+    'action_repeat': (lambda v: _is_int(v) and v >= 1, 'an integer >= 1 (control periods each action is held)'),
+}
+"""Fields an artifact may have, checked when present."""
+
+POLICY_SETS = {'global': '', 'local': 'local'}
+"""Policy sets by name -> folder under ``policies/``: ``global`` (victims see every robot) and
+``local`` (victims see neighbours within a comm radius); each has ``victim/`` and ``adversary_<method>/``."""
+
+SENSING_KEYS = ('comm_radius_m', 'reward_distance_cap_m')
+"""The task options that make a policy set: what the victims see and what their reward counts."""
+
+TASK_MATCH = (
+    ('num_robots', 'robots', lambda t: t.num_robots),
+    ('arena_size_m', 'arena side [m]', lambda t: t.arena_size_m),
+    ('control_period_s', 'control period [s]', lambda t: t.control_period_s),
+    ('comm_radius_m', 'comm radius [m]', lambda t: t.comm_radius),
+    ('reward_distance_cap_m', 'reward distance cap [m]', lambda t: t.distance_cap),
+)
+"""The task options two policies of one swarm must share: (key, label, effective value)."""
+
+
+def task_mismatch(first: dict, second: dict) -> str | None:
+    """How two artifacts' ``task_config`` disagree on what a robot observes or what counts, or None."""
+    from epuck_sim.task import TaskConfig
+
+    a, b = (TaskConfig.from_kwargs(**{**config, 'adversary_id': None}) for config in (first, second))
+    problems = [f'{label} {get(a):g} against {get(b):g}' for _, label, get in TASK_MATCH
+                if not math.isclose(get(a), get(b), rel_tol=1e-9)]
+    return '; '.join(problems) or None
 
 
 def sha256_file(path: str | Path) -> str:

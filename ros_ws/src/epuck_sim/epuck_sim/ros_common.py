@@ -51,12 +51,17 @@ and the sim would wait for it forever). Volatile subscribers (the e-puck2 driver
 LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 ESTOP_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 """/swarm/estop, live: reliable and volatile, so volatile and transient-local publishers both match."""
+POLICIES_QOS = QoSProfile(depth=64, reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+"""/swarm/policies: every robot node's latched record; deep enough that no peer's record is dropped."""
 WORLD_FRAME = 'world'
 GROUND_TRUTH_TOPIC = '/sim/ground_truth'
 MOCAP_TOPIC = '/mocap/poses'
 ESTOP_TOPIC = '/swarm/estop'
 READY_TOPIC = '/swarm/ready'
 SIM_MODE_TOPIC = '/sim/mode'
+POLICIES_TOPIC = '/swarm/policies'
+"""Each robot node's policy and task (JSON, latched): peers on another task refuse to drive."""
 
 
 def cmd_vel_topic(robot_id: int) -> str:

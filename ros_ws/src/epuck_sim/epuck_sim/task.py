@@ -234,7 +234,7 @@ def rewards(poses: np.ndarray, actions: np.ndarray, config: TaskConfig) -> np.nd
 
     Victims share ``-mean over victim pairs of min(d_ij, d_c)/d_c - action_penalty *
     mean(a^2)`` over the victims' raw (unclipped) actions; the adversary, if any, gets
-    ``+mean over all pairs of d_ij/d_c``.
+    ``+mean over all pairs of min(d_ij, d_c)/d_c``.
     """
     victims = config.victim_ids
     victim_poses = poses[..., victims, :]
@@ -251,8 +251,17 @@ def rewards(poses: np.ndarray, actions: np.ndarray, config: TaskConfig) -> np.nd
 
 
 def adversary_reward(poses: np.ndarray, config: TaskConfig) -> np.ndarray:
-    """``mean over all pairs (adversary included) of d_ij / d_c``, shape (...)."""
-    return mean_pairwise_distance(poses) / config.distance_cap
+    """``mean over all pairs (adversary included) of min(d_ij, d_c) / d_c``, shape (...).
+
+    With the default d_c (the arena diagonal) no distance reaches the cap, so this is the paper's
+    "maximise the distance between all agents"; the local set caps it at the comm radius, as
+    ma_envs does.
+    """
+    num = poses.shape[-2]
+    upper_i, upper_j = np.triu_indices(num, k=1)
+    distances = pairwise_distances(poses)[..., upper_i, upper_j]
+    cap = config.distance_cap
+    return np.mean(np.minimum(distances, cap) / cap, axis=-1)
 
 
 def global_state(

@@ -187,7 +187,8 @@ class KinematicWorlds(ArenaWorlds):
             np.abs(quaternions[..., :2]).max(axis=-1) > self.PLANAR_TOLERANCE
         )
         if self.separate:
-            separated = separate_discs(poses[..., :2], self.robot.body_radius_m, 0.5 * self.arena_size_m - self.robot.body_radius_m)
+            limit = 0.5 * self.arena_size_m - self.robot.body_radius_m
+            separated = separate_discs(poses[..., :2], self.robot.body_radius_m, limit)
             rewrite |= np.abs(separated - poses[..., :2]).max(axis=-1) > 0.0
             poses[..., :2] = separated
         self._write_planar(poses, rewrite)
