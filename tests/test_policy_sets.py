@@ -130,3 +130,63 @@ def test_robot_nodes_on_different_tasks_refuse_to_drive(tmp_path):
     commands, texts = _drive_pair(tmp_path, local_victim, local_adversary, 'same')
     assert all(any(v != 0.0 or w != 0.0 for v, w in c) for c in commands.values())
     assert not any('refusing' in text for text in texts.values())
+
+
+def test_an_adversary_trained_with_action_repeat_holds_each_decision(tmp_path):
+    """policy.json's action_repeat 5: the node's commands come in runs of 5 equal ones while the poses
+    change every frame (domain 113); without it every command differs."""
+    rclpy = pytest.importorskip('rclpy')
+    import torch
+    from geometry_msgs.msg import Pose, PoseArray, Twist
+    from rclpy.executors import SingleThreadedExecutor
+    from ros_support import processes, ros_context, spin_until, start
+
+    from epuck_sim import ros_common as rc
+    from epuck_sim.task import TaskConfig
+    from training.export import export_policy
+    from training.networks import GaussianActor
+
+    task = TaskConfig(num_robots=4)
+    torch.manual_seed(3)
+    actor = GaussianActor(task.obs_dim, 2, hidden_dim=16, gain=1.0)
+    runs = {}
+    for repeat in (5, 1):
+        folder = export_policy(actor, tmp_path / f'repeat{repeat}', role='adversary', method='ami', task=task,
+                               training_config={}, seed=0, action_repeat=repeat)
+        commands = []
+        with ros_context(113), processes() as started:
+            node = rclpy.create_node('tester')
+            node.create_subscription(Twist, rc.cmd_vel_topic(0),
+                                     lambda m, out=commands: out.append((m.linear.x, m.angular.z)), rc.COMMAND_QOS)
+            poses_pub = node.create_publisher(PoseArray, rc.MOCAP_TOPIC, rc.POSE_QOS)
+            frame = [0]
+
+            def publish_poses(pub=poses_pub, node=node, frame=frame) -> None:
+                frame[0] += 1
+                msg = PoseArray()
+                msg.header.stamp = node.get_clock().now().to_msg()
+                msg.header.frame_id = rc.WORLD_FRAME
+                for x, y in ((0.1 + 0.003 * (frame[0] % 50), 0.0), (-0.3, -0.3), (0.3, 0.3), (-0.3, 0.3)):
+                    pose = Pose()
+                    pose.position.x, pose.position.y = x, y
+                    pose.orientation.w = 1.0
+                    msg.poses.append(pose)
+                pub.publish(msg)
+
+            node.create_timer(0.1, publish_poses)
+            executor = SingleThreadedExecutor()
+            executor.add_node(node)
+            started.append(start('ami_swarm', 'adversary', ['-p', f'policy:={folder}', '-p', 'num_robots:=4'], 113,
+                                 log=tmp_path / f'repeat{repeat}.log'))
+            spin_until(executor, lambda c=commands: sum(v != 0.0 for v, _ in c) >= 26, 60, 'the adversary driving')
+        driving = [c for c in commands if c != (0.0, 0.0)]
+        lengths, count = [], 1
+        for previous, current in zip(driving, driving[1:]):
+            if current == previous:
+                count += 1
+            else:
+                lengths.append(count)
+                count = 1
+        runs[repeat] = lengths
+    assert runs[5] and all(length == 5 for length in runs[5][1:]), runs[5]
+    assert all(length == 1 for length in runs[1]), runs[1]

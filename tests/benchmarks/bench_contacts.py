@@ -66,7 +66,7 @@ def main() -> None:
                 ('kinematic, projected (default)', 'kinematic', {}),
                 ('dynamic', 'dynamic', {})]
     rates = {}
-    print(f'| backend | median min distance [m] | worst [m] | frames >= {TARGET_M} m | frames overlapping | '
+    print(f'| backend | median min distance [m] | worst [m] | frames >= {TARGET_M} m | overlapping > 0.5 mm | > 3 mm | '
           'env-steps/s gathering | env-steps/s random (32 envs) |')
     print('| --- | --- | --- | --- | --- | --- | --- | --- |')
     for label, backend, options in variants:
