@@ -3,7 +3,7 @@
 #   tools/local_ablation.sh SEED     (run seeds 1 and 2 side by side, one per core)
 set -uo pipefail
 seed=$1
-cd /work/main
+cd "$(dirname "$0")/.."
 common=(--total-env-steps 640000 --num-workers 1 --torch-threads 1)
 study() { tools/shell python -m training.study run --policy-set local --results results/attack/local/ablation --runs runs/attack/local/ablation --seeds "$seed" "$@"; }
 study --methods ami -- "${common[@]}"

@@ -7,6 +7,8 @@ study's report (``flee`` unless the report says otherwise; the floor a learned a
 and the clean swarm (robot 0 runs the victim policy). Each is recorded to a rosbag2 MCAP bag
 and converted to a Rerun ``.rrd``. It ends with a one-screen summary: adversary reward, the
 victims' final mean pairwise distance, lured victims, and where the bags and recordings are.
+``--policy-set local`` runs the same three with the local-sensing set (``policies/local/``) and its
+study's best scripted reference.
 """
 
 from __future__ import annotations
