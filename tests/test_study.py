@@ -150,3 +150,38 @@ def test_scripted_reference_is_evaluated_like_an_attack(tmp_path):
     result = json.loads(path.read_text())
     assert path.name == 'flee_seed0.json' and result['scripted'] and result['eval_seed'] == 5
     assert len(result['per_episode']['adversary_reward_mean']) == 2
+
+
+def test_seeds_for_power_matches_the_noncentral_t_and_needs_two_seeds_a_side(tmp_path):
+    """Seed means 0.50/0.52/0.54 against 0.48/0.50/0.52: difference 0.02, seed sd 0.02, effect size 1, so
+    17 seeds per side (the textbook figure for d = 1, alpha 0.05, power 0.8)."""
+    for seed, shift in enumerate((0.0, 0.02, 0.04), start=1):
+        write_result(tmp_path, 'ami', seed, [0.5 + shift] * 3, [0, 0, 0])
+        write_result(tmp_path, 'wu', seed, [0.48 + shift] * 3, [0, 0, 0])
+    groups = study.load(tmp_path)
+    power = study.seeds_for_power(groups, 'ami', 'wu')
+    assert power['difference'] == pytest.approx(0.02) and power['seed_sd'] == pytest.approx(0.02)
+    assert power['effect_size'] == pytest.approx(1.0) and power['seeds_needed'] == 17
+    groups['wu'] = groups['wu'][:1]
+    assert np.isnan(study.seeds_for_power(groups, 'ami', 'wu')['seeds_needed'])
+
+
+def test_report_has_the_victims_failures_and_the_influence_signal(tmp_path):
+    for method, seed, split in (('ami_h10', 1, [1.0, 0.0, 0.0]), ('gleave', 1, [0.0, 0.0, 0.0])):
+        write_result(tmp_path, method, seed, [0.4, 0.41, 0.42], [0, 1, 0])
+        path = tmp_path / f'{method}_seed{seed}.json'
+        data = json.loads(path.read_text())
+        data['per_episode'].update(victim_return=[-200.0, -210.0, -220.0], split_final=split,
+                                   gathered_final=[1.0, 1.0, 0.0], time_to_gather_s=[5.0, 7.0, float('nan')])
+        if method.startswith('ami'):
+            for row in data['curve']:
+                row.update({'rollout/influence_action_sd': 0.02, 'rollout/influence_state_sd': 2.0,
+                            'rollout/oracle_std': 0.3})
+        path.write_text(json.dumps(data))
+    markdown = study.report(tmp_path, main_methods=('ami_h10', 'gleave'))
+    assert "## The victims' own failures" in markdown
+    assert '| ami_h10 | -210.0 ± 24.8 | 0.33 ± 1.43 | 0.67 ± 1.43 | 6.0 ± 12.7 | 33% |' in markdown
+    assert '| ami_h10 | 0.0200 | 2.000 | 0.0100 | 0.300 |' in markdown
+    report = json.loads((tmp_path / 'report.json').read_text())
+    assert report['influence_signal']['ami_h10']['ratio'] == pytest.approx(0.01)
+    assert (tmp_path / 'ablations.png').exists()

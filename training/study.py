@@ -268,9 +268,11 @@ def plot_ablations(groups: dict[str, list[dict]], path: Path) -> bool:
     against lambda (right); mean and 95% CI over episodes, one dot per seed. False if there is
     nothing to plot."""
     tagged = sorted(name for name in groups if name.startswith(tuple(f'{a}_' for a in ABLATIONS)))
-    variants = [name for name in ('ami', *ABLATIONS, *tagged, 'gleave') if name in groups]
+    options = sorted(name for name in groups if name.startswith(('ami_', 'gleave_')) and not LAMBDA_RUN.match(name)
+                     and name not in (*ABLATIONS, *tagged))  # AMI with options (e.g. ami_h10) and their controls
+    variants = [name for name in ('ami', *ABLATIONS, *tagged, *options, 'gleave') if name in groups]
     sweep = lambda_sweep(groups)
-    if not any(name in groups for name in ABLATIONS) and len(sweep) < 2:
+    if not any(name in groups for name in (*ABLATIONS, *options)) and len(sweep) < 2:
         return False
     figure, (left, right) = plt.subplots(1, 2, figsize=(12, 4.2))
     key = 'adversary_reward_mean'
@@ -286,14 +288,29 @@ def plot_ablations(groups: dict[str, list[dict]], path: Path) -> bool:
         draw(left, i, groups[name], f'C{i}')
     left.set_xticks(range(len(variants)), [f'{n}\n(n={len(groups[n])})' for n in variants], fontsize=8)
     left.set_title('AMI and its ablations (gleave = plain PPO)')
-    positions = np.arange(len(sweep))
-    for x, (value, runs) in zip(positions, sweep.items()):
-        draw(right, x, runs, 'C0' if value == DEFAULT_LAMBDA else 'C7')
-    right.set_xticks(positions, [f'{v:g}\n(n={len(r)})' for v, r in sweep.items()], fontsize=8)
-    right.set_xlabel('lambda (weight of the influence reward)')
-    right.set_title('AMI against lambda (default in blue)')
+    scripted = [name for name in groups if name in SCRIPTED_ATTACKS]
+    if scripted:
+        best = max(scripted, key=lambda n: np.mean(groups[n][0]['per_episode'][key]))
+        left.axhline(np.mean(groups[best][0]['per_episode'][key]), color='k', linestyle='--', linewidth=1,
+                     label=f'best scripted ({best})')
+        left.legend(fontsize=8)
+    left.set_ylabel('adversary reward per step (evaluation)')
+    signal = influence_signal(groups)
+    if len(sweep) >= 2:
+        positions = np.arange(len(sweep))
+        for x, (value, runs) in zip(positions, sweep.items()):
+            draw(right, x, runs, 'C0' if value == DEFAULT_LAMBDA else 'C7')
+        right.set_xticks(positions, [f'{v:g}\n(n={len(r)})' for v, r in sweep.items()], fontsize=8)
+        right.set_xlabel('lambda (weight of the influence reward)')
+        right.set_title('AMI against lambda (default in blue)')
+        right.set_ylabel('adversary reward per step (evaluation)')
+    else:
+        named = [n for n in variants if n in signal]
+        right.bar(range(len(named)), [signal[n]['ratio'] for n in named], color=[f'C{variants.index(n)}' for n in named])
+        right.set_xticks(range(len(named)), named, fontsize=8)
+        right.set_ylabel("I's sd over actions / sd over states")
+        right.set_title("How much the adversary's own action moves I (last 5 iterations)")
     for axis in (left, right):
-        axis.set_ylabel('adversary reward per step (evaluation)')
         axis.grid(alpha=0.3, axis='y')
     _save_figure(figure, 'Ablations: mean and 95% CI over evaluation episodes, dots are seeds', path)
     return True
