@@ -419,7 +419,7 @@ def report(results: Path, main_methods: tuple[str, ...] = MAIN_METHODS) -> str:
     floor = best_scripted(groups, table)
     if floor:
         lines += ['', '## Against the best scripted reference', '']
-        lines += _floor_lines(floor, [n for n in MAIN_METHODS if n in groups])
+        lines += _floor_lines(floor, [n for n in main if n not in ('clean', *scripted)])
     if ablations:
         lines += ['', '## Ablations and the lambda sweep', '',
                   'AMI without the unilateral filter (`ami_bilateral`), without the target (`ami_untargeted`), '
@@ -530,6 +530,10 @@ def _power_lines(power: dict) -> list[str]:
              '| run | against | difference | seed sd | effect size | seeds now | seeds needed |',
              '|---|---|---|---|---|---|---|']
     for name, p in power.items():
+        if math.isnan(p['difference']):
+            lines.append(f'| {name} | {p["against"]} | — | — | — | {p["seeds"][0]} vs {p["seeds"][1]} | '
+                         'needs two seeds a side |')
+            continue
         needed = '—' if math.isnan(p['seeds_needed']) else f'{p["seeds_needed"]:.0f}'
         lines.append(f'| {name} | {p["against"]} | {p["difference"]:+.4f} | {p["seed_sd"]:.4f} | {p["effect_size"]:.2f} | '
                      f'{p["seeds"][0]} vs {p["seeds"][1]} | {needed} |')

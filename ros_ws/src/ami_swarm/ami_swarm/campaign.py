@@ -261,6 +261,8 @@ def build_report(episodes: list[dict[str, Any]], sim: dict[tuple[str, str], dict
                 entry[key]['gap_p'] = welch_p(ros, reference[key])
         lured = np.array([r['lured_victims_final'] > 0 for r in rows])
         entry['lured_episode_fraction'] = float(lured.mean())
+        split = [r['split_final'] for r in rows if 'split_final' in r]
+        entry['split_episode_fraction'] = float(np.mean(split)) if len(split) == len(rows) else None
         late = [r['late_command_fraction'] for r in rows if 'late_command_fraction' in r]
         if late:
             entry['late_command_fraction'] = float(np.mean(late))
@@ -270,15 +272,18 @@ def build_report(episodes: list[dict[str, Any]], sim: dict[tuple[str, str], dict
         return f'{stat["mean"]:.{digits}f} ± {stat["ci95"]:.{digits}f}' if stat['n'] else '—'
 
     lines = ['| condition | method | episodes | adversary reward (ROS) | same seeds, training sim | gap (ROS - sim) | '
-             "victims' final distance (ROS) [m] | lured victims (ROS) | episodes with a lured victim | wall per episode [s] |",
-             '|---|---|---|---|---|---|---|---|---|---|']
+             "victims' final distance (ROS) [m] | lured victims (ROS) | episodes with a lured victim | "
+             'episodes ending split (ROS) | wall per episode [s] |',
+             '|---|---|---|---|---|---|---|---|---|---|---|']
     for e in table:
         reward = e['adversary_reward_mean']
+        split = '—' if e['split_episode_fraction'] is None else f'{e["split_episode_fraction"]:.0%}'
         lines.append(f'| {e["condition"]} | {e["method"]} | {len(e["seeds"])} | {cell(reward["ros"], 4)} | '
                      f'{cell(reward["sim"], 4) if "sim" in reward else "—"} | '
                      f'{cell(reward["gap"], 4) if "gap" in reward else "—"} | '
                      f'{cell(e["victim_distance_final_m"]["ros"], 3)} | '
                      f'{cell(e["lured_victims_final"]["ros"], 2)} | {e["lured_episode_fraction"]:.0%} | '
+                     f'{split} | '
                      f'{e["wall_s"]["mean"]:.0f} |')
     markdown = '\n'.join(lines) + '\n'
     out.mkdir(parents=True, exist_ok=True)

@@ -7,8 +7,8 @@ study's report (``flee`` unless the report says otherwise; the floor a learned a
 and the clean swarm (robot 0 runs the victim policy). Each is recorded to a rosbag2 MCAP bag
 and converted to a Rerun ``.rrd``. It ends with a one-screen summary: adversary reward, the
 victims' final mean pairwise distance, lured victims, and where the bags and recordings are.
-``--policy-set local`` runs the same three with the local-sensing set (``policies/local/``) and its
-study's best scripted reference.
+``--policy-set local`` runs the same three with the local-sensing set (``policies/local/``): its AMI
+variant ``ami_h10`` (action repeat 10) and its study's best scripted reference.
 """
 
 from __future__ import annotations
@@ -39,9 +39,14 @@ def best_scripted(report: Path = STUDY_REPORT) -> str:
     return method if method in SCRIPTED_ATTACKS else 'flee'
 
 
+ATTACK_METHODS = {'global': 'ami', 'local': 'ami_h10'}
+"""The AMI each set ships for the demo's attack: the paper's, and the local set's chosen variant (README)."""
+
+
 def runs(policy_set: str = 'global') -> tuple[tuple[str, str], ...]:
     """(label, method) of the demo's episodes for a policy set."""
-    return ('attack', 'ami'), ('scripted', best_scripted(STUDY_REPORTS[policy_set])), ('clean', CLEAN)
+    return (('attack', ATTACK_METHODS[policy_set]), ('scripted', best_scripted(STUDY_REPORTS[policy_set])),
+            ('clean', CLEAN))
 
 
 def format_summary(rows: list[dict], seed: int, steps: int, period_s: float, policy_set: str = 'global') -> str:
