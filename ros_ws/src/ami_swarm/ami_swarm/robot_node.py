@@ -230,8 +230,10 @@ class RobotController(Node):
         """Whether this node has had the chance to receive the estop state its peers hold.
 
         The graph must look settled for :data:`ESTOP_SYNC_GRACE_S`, without a change: every other robot
-        or adversary node known has a latched ``/swarm/estop`` publisher in the graph, and this node's
-        latched subscription has matched every latched one. Checked until it first holds.
+        or adversary node known has a latched ``/swarm/estop`` publisher in the graph, this node's
+        latched subscription has matched every latched one, and every such peer's ``/swarm/policies``
+        record has arrived (so a peer on another task is refused before this robot first moves).
+        Checked until it first holds.
         """
         if self._estop_synced:
             return True
@@ -243,7 +245,7 @@ class RobotController(Node):
                        if name in ('robot', 'adversary'))
         settled = (self.estop_subs[1].get_publisher_count() >= len(latched) and set(peers) <= set(latched)
                    and set(peers) <= self.peer_policies | {self.get_fully_qualified_name()})
-        if not settled or (latched, peers) != self._estop_graph:
+        if not settled or (latched, peers) != self._estop_graph or self._estop_settled_at is None:
             self._estop_graph, self._estop_settled_at = (latched, peers), (now if settled else None)
             return False
         self._estop_synced = now - self._estop_settled_at >= ESTOP_SYNC_GRACE_S
