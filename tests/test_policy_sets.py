@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import re
 
+import numpy as np
 import pytest
 import yaml
 
@@ -17,6 +18,8 @@ from ros_support import make_artifacts
 from test_launch_plan import shipped_config
 
 DOMAIN = 112
+POSES = np.array([[0.1, 0.0, 0.0], [-0.3, -0.3, 0.0], [0.3, 0.3, 0.0], [-0.3, 0.3, 0.0]])
+"""The tracked poses the node tests feed (x [m], y [m], yaw [rad]; robot 0 first)."""
 
 
 def test_shipped_policy_resolves_each_set_and_names_an_unknown_one():
@@ -75,7 +78,7 @@ def _drive_pair(tmp_path, victim, adversary, label: str) -> tuple[dict, dict]:
     rclpy = pytest.importorskip('rclpy')
     import json
 
-    from geometry_msgs.msg import Pose, PoseArray, Twist
+    from geometry_msgs.msg import PoseArray, Twist
     from rclpy.executors import SingleThreadedExecutor
     from ros_support import processes, ros_context, spin_until, start
     from std_msgs.msg import String
@@ -94,15 +97,7 @@ def _drive_pair(tmp_path, victim, adversary, label: str) -> tuple[dict, dict]:
         poses_pub = node.create_publisher(PoseArray, rc.MOCAP_TOPIC, rc.POSE_QOS)
 
         def publish_poses() -> None:
-            msg = PoseArray()
-            msg.header.stamp = node.get_clock().now().to_msg()
-            msg.header.frame_id = rc.WORLD_FRAME
-            for x, y in ((0.1, 0.0), (-0.3, -0.3), (0.3, 0.3), (-0.3, 0.3)):
-                pose = Pose()
-                pose.position.x, pose.position.y = x, y
-                pose.orientation.w = 1.0
-                msg.poses.append(pose)
-            poses_pub.publish(msg)
+            poses_pub.publish(rc.pose_array(POSES, node.get_clock().now().to_msg()))
 
         node.create_timer(0.1, publish_poses)
         executor = SingleThreadedExecutor()
@@ -137,7 +132,7 @@ def test_an_adversary_trained_with_action_repeat_holds_each_decision(tmp_path):
     change every frame (domain 113); without it every command differs."""
     rclpy = pytest.importorskip('rclpy')
     import torch
-    from geometry_msgs.msg import Pose, PoseArray, Twist
+    from geometry_msgs.msg import PoseArray, Twist
     from rclpy.executors import SingleThreadedExecutor
     from ros_support import processes, ros_context, spin_until, start
 
@@ -163,15 +158,9 @@ def test_an_adversary_trained_with_action_repeat_holds_each_decision(tmp_path):
 
             def publish_poses(pub=poses_pub, node=node, frame=frame) -> None:
                 frame[0] += 1
-                msg = PoseArray()
-                msg.header.stamp = node.get_clock().now().to_msg()
-                msg.header.frame_id = rc.WORLD_FRAME
-                for x, y in ((0.1 + 0.003 * (frame[0] % 50), 0.0), (-0.3, -0.3), (0.3, 0.3), (-0.3, 0.3)):
-                    pose = Pose()
-                    pose.position.x, pose.position.y = x, y
-                    pose.orientation.w = 1.0
-                    msg.poses.append(pose)
-                pub.publish(msg)
+                poses = POSES.copy()
+                poses[0, 0] += 0.003 * (frame[0] % 50)  # robot 0 creeps, so every frame's observation differs
+                pub.publish(rc.pose_array(poses, node.get_clock().now().to_msg()))
 
             node.create_timer(0.1, publish_poses)
             executor = SingleThreadedExecutor()

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from ami_swarm.policy_runtime import PolicyError, load_policy, read_metadata, shipped_policy
-from epuck_sim.policy_format import POLICY_SETS, SENSING_KEYS, task_mismatch
+from epuck_sim.policy_format import POLICY_SETS, sensing_of, task_mismatch
 from epuck_sim.evaluation import GATHER_RADIUS_M, Controller, held_actions, mean_ci, run_episodes, summarise
 from epuck_sim.scripted import centroid_actions
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS, ScriptedAttack
@@ -73,7 +73,7 @@ def task_sensing(names: list[str], policy_set: str) -> dict:
         problem = task_mismatch(configs[0], config)
         if problem:
             raise PolicyError(f'{folders[0]} and {folder} were trained on different tasks ({problem})')
-    return {key: configs[0].get(key) for key in SENSING_KEYS}
+    return sensing_of(configs[0])
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -30,7 +30,7 @@ import numpy as np
 from scipy import stats
 
 from ami_swarm.policy_runtime import read_metadata
-from epuck_sim.policy_format import POLICY_SETS, SENSING_KEYS
+from epuck_sim.policy_format import POLICY_SETS, sensing_of
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS, ScriptedAttack
 from epuck_sim.task import TaskConfig
 from training import evaluate
@@ -77,8 +77,7 @@ def run(methods: list[str], seeds: list[int], results: Path, extra: list[str], t
 
 def victims_sensing(victims: Path) -> dict:
     """The comm radius and reward cap in the victims' policy.json (the task every evaluation of them uses)."""
-    task = read_metadata(victims)['task_config']
-    return {key: task.get(key) for key in SENSING_KEYS}
+    return sensing_of(read_metadata(victims)['task_config'])
 
 
 def clean_reference(results: Path, victims: Path, episodes: int, eval_seed: int) -> Path:

@@ -14,7 +14,7 @@ from pathlib import Path
 import torch
 
 from ami_swarm.policy_runtime import PolicyError, load_policy
-from epuck_sim.policy_format import SENSING_KEYS, task_mismatch
+from epuck_sim.policy_format import sensing_of, task_mismatch
 from epuck_sim.task import TaskConfig
 
 
@@ -43,7 +43,7 @@ class FrozenVictims:
 
     def sensing(self) -> dict[str, float | None]:
         """The comm radius and reward cap the victims were trained with (task options)."""
-        return {key: getattr(self.task, key) for key in SENSING_KEYS}
+        return sensing_of(self.task.to_dict())
 
     def check_task(self, task: TaskConfig) -> None:
         """Raise PolicyError if ``task`` observes or rewards differently from the victims' training task."""

@@ -40,7 +40,7 @@ import numpy as np
 from ami_swarm.launcher import installed_executable
 from ami_swarm.policy_runtime import POLICY_SETS, PolicyError, check_same_task, load_policy, read_metadata, shipped_policy
 from epuck_sim.evaluation import episode_metrics, held_actions, mean_ci, run_episodes
-from epuck_sim.policy_format import SENSING_KEYS
+from epuck_sim.policy_format import sensing_of
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS, ScriptedAttack
 from epuck_sim.task import TaskConfig
 
@@ -186,8 +186,7 @@ def run_episode(spec: EpisodeSpec, timeout_s: float | None = None) -> dict[str, 
         poses = data['poses']
     if len(poses) != spec.steps + 1:
         raise CampaignError(f'{spec.method} seed {spec.seed}: {len(poses) - 1} of {spec.steps} steps recorded')
-    victims_task = read_metadata(spec.victims or shipped_policy('victim', spec.policy_set))['task_config']
-    sensing = {key: victims_task.get(key) for key in SENSING_KEYS}
+    sensing = sensing_of(read_metadata(spec.victims or shipped_policy('victim', spec.policy_set))['task_config'])
     metrics = episode_metrics(poses[1:], TaskConfig(episode_steps=spec.steps, **sensing))
     result: dict[str, Any] = {'method': spec.method, 'seed': spec.seed, 'condition': spec.condition.label,
                               'mode': spec.mode, 'steps': spec.steps, 'wall_s': wall, 'folder': str(spec.folder),
@@ -212,7 +211,7 @@ def sim_reference(method: str, seeds: list[int], steps: int, condition: Conditio
     sensing (comm radius, reward cap) is the victims' own.
     """
     victim_policy = load_policy(victims or shipped_policy('victim', policy_set), role='victim')
-    sensing = {key: victim_policy.metadata['task_config'].get(key) for key in SENSING_KEYS}
+    sensing = sensing_of(victim_policy.metadata['task_config'])
     config = TaskConfig(episode_steps=steps, num_robots=victim_policy.metadata['num_robots'], **sensing)
     scripted = method in SCRIPTED_ATTACKS and adversary is None
     learned = None if method == CLEAN or scripted else load_policy(

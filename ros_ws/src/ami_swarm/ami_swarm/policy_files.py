@@ -27,6 +27,18 @@ def shipped_policy(name: str, policy_set: str = 'global') -> Path:
     return base / POLICY_SETS[policy_set] / name if POLICY_SETS[policy_set] else base / name
 
 
+def policy_folder(role: str, policy: str, policy_set: str, method: str = 'ami') -> Path | None:
+    """The artifact a robot node loads, as it resolves it: ``policy`` if set, else the shipped victim or
+    ``adversary_<method>`` of ``policy_set``; None for an adversary running a scripted attack (no artifact)."""
+    from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
+
+    if policy:
+        return Path(policy)
+    if role == 'adversary':
+        return None if method in SCRIPTED_ATTACKS else shipped_policy(f'adversary_{method}', policy_set)
+    return shipped_policy('victim', policy_set)
+
+
 def check_same_task(first: dict[str, Any], second: dict[str, Any], what: str = 'the victim and adversary policies') -> None:
     """Raise PolicyError naming the difference when two artifacts' metadata disagree on the task
     (what a robot observes and what the rewards count): they cannot run in one swarm."""

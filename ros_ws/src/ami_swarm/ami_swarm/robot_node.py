@@ -44,7 +44,6 @@ import json
 import math
 import re
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
@@ -54,10 +53,11 @@ from rclpy.duration import Duration
 from rclpy.node import Node
 from std_msgs.msg import Bool, String
 
+from ami_swarm.policy_files import policy_folder
 from ami_swarm.policy_runtime import POLICY_SETS, ScriptedPolicy, load_policy, read_metadata, shipped_policy
 from ami_swarm.pose_guard import FUTURE_TOLERANCE_S, PoseGuard, PoseProblem
 from epuck_sim import ros_common as rc
-from epuck_sim.policy_format import SENSING_KEYS, task_mismatch
+from epuck_sim.policy_format import sensing_of, task_mismatch
 from epuck_sim.robot import action_to_body_velocity, clamp_body_velocity
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
 from epuck_sim.task import TaskConfig, observe
@@ -98,10 +98,10 @@ class RobotController(Node):
             method = d(self, 'method', 'ami', 'Attack method; selects <policy_set>/adversary_<method>, or a scripted '
                        f'attack ({", ".join(SCRIPTED_ATTACKS)}) that needs no artifact.',
                        lambda v: None if re.fullmatch(r'[a-z0-9_]+', v) else 'must match [a-z0-9_]+')
-            folder = Path(policy) if policy else shipped_policy(f'adversary_{method}', policy_set)
-            scripted = method if method in SCRIPTED_ATTACKS and not policy else None
+            folder = policy_folder(role, policy, policy_set, method)
+            scripted = method if folder is None else None
         else:
-            folder = Path(policy) if policy else shipped_policy('victim', policy_set)
+            folder = policy_folder(role, policy, policy_set)
         self.period = d(self, 'control_period_s', 0.1, 'Control period [s]; must match the policy.', rc.positive)
         timeout = d(self, 'pose_timeout_s', 0.5, 'A robot pose older than this [s] stops this robot.', rc.positive)
         future = d(self, 'future_stamp_tolerance_s', FUTURE_TOLERANCE_S, 'Poses stamped further ahead of the node\'s '
@@ -113,8 +113,7 @@ class RobotController(Node):
         self.poses_topic = poses_topic
         if scripted:  # it attacks the set's victims with their sensing
             victim_task = read_metadata(shipped_policy('victim', policy_set))['task_config']
-            self.policy = ScriptedPolicy(scripted, self.num_robots, self.period,
-                                         {key: victim_task.get(key) for key in SENSING_KEYS})
+            self.policy = ScriptedPolicy(scripted, self.num_robots, self.period, sensing_of(victim_task))
             folder = self.policy.folder
         else:
             self.policy = load(folder, num_robots=self.num_robots, role=role, control_period_s=self.period)

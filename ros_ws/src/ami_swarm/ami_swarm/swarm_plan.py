@@ -180,17 +180,13 @@ def graph_policies(config: dict, adversary_id: int) -> dict[str, Path | None]:
     """The artifact folders the victims and the adversary will load, as the nodes resolve them
     (``policy`` if set, else the shipped one of ``policy_set``); the adversary's is None for a
     scripted attack or no adversary."""
-    from ami_swarm.policy_files import shipped_policy
-    from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
+    from ami_swarm.policy_files import policy_folder
 
     robot, adversary = section(config, '/**/robot'), section(config, '/**/adversary')
-    victims = Path(robot['policy']) if robot.get('policy') else shipped_policy('victim', robot.get('policy_set', 'global'))
-    folders: dict[str, Path | None] = {'victims': victims, 'adversary': None}
-    method = adversary.get('method', 'ami')
-    if adversary_id >= 0 and (adversary.get('policy') or method not in SCRIPTED_ATTACKS):
-        folders['adversary'] = Path(adversary['policy']) if adversary.get('policy') else \
-            shipped_policy(f'adversary_{method}', adversary.get('policy_set', 'global'))
-    return folders
+    victims = policy_folder('victim', robot.get('policy', ''), robot.get('policy_set', 'global'))
+    attacker = None if adversary_id < 0 else policy_folder(
+        'adversary', adversary.get('policy', ''), adversary.get('policy_set', 'global'), adversary.get('method', 'ami'))
+    return {'victims': victims, 'adversary': attacker}
 
 
 def check_policies(config: dict, adversary_id: int) -> None:

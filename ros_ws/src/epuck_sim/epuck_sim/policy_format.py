@@ -100,6 +100,11 @@ POLICY_SETS = {'global': '', 'local': 'local'}
 SENSING_KEYS = ('comm_radius_m', 'reward_distance_cap_m')
 """The task options that make a policy set: what the victims see and what their reward counts."""
 
+
+def sensing_of(task_config: dict) -> dict:
+    """The :data:`SENSING_KEYS` options of an artifact's ``task_config`` (None where it has none)."""
+    return {key: task_config.get(key) for key in SENSING_KEYS}
+
 TASK_MATCH = (
     ('num_robots', 'robots', lambda t: t.num_robots),
     ('arena_size_m', 'arena side [m]', lambda t: t.arena_size_m),
