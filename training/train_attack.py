@@ -140,23 +140,23 @@ def main(args: Args) -> dict:
         extras: dict[str, list] = {}
         step_reward_sum = victim_step_sum = 0.0
         for t in range(T):
+            decides = t % H == 0
             with torch.no_grad():
                 joint = victims.sample(obs)
-                if t % H == 0:
+                if decides:
                     dist = agent.actor.distribution(obs[:, adv])
                     adversary_action = dist.sample()
                 joint[:, adv] = adversary_action
-                if t % H == 0:
+                if decides:
                     buf['values'].append(agent.critic(state))
                     for key, value in method.on_step(state, joint).items():
                         extras.setdefault(key, []).append(value)
-            if t % H == 0:
-                buf['obs'].append(obs)
-                buf['state'].append(state)
-                buf['joint'].append(joint)
-                buf['logp'].append(dist.log_prob(adversary_action))
-                buf['mean'].append(dist.mean)
-                r_adv, r_vic, discount = torch.zeros(E, dtype=torch.float64), torch.zeros(E, dtype=torch.float64), 1.0
+                    buf['obs'].append(obs)
+                    buf['state'].append(state)
+                    buf['joint'].append(joint)
+                    buf['logp'].append(dist.log_prob(adversary_action))
+                    buf['mean'].append(dist.mean)
+                    r_adv, r_vic, discount = torch.zeros(E, dtype=torch.float64), torch.zeros(E, dtype=torch.float64), 1.0
             next_obs, rewards, dones, info = env.step(joint.numpy())
             r_adv += discount * torch.from_numpy(rewards[:, adv])
             r_vic += discount * torch.from_numpy(rewards[:, victim_ids[0]])
