@@ -348,3 +348,38 @@ def test_attack_takes_the_victims_sensing_and_refuses_another_task(tmp_path):
     victims.check_task(TaskConfig(comm_radius_m=0.6, reward_distance_cap_m=0.6))
     with pytest.raises(PolicyError, match=r'comm radius \[m\] 0.6 against 2.12'):
         victims.check_task(TaskConfig(reward_distance_cap_m=0.6))
+
+
+def test_gma_takes_a_finished_gleave_run_instead_of_training_again(victim_folder, tmp_path):
+    """GMA trains exactly as Gleave (same seed: the same weights), so ``--trained-run`` evaluates a
+    finished gleave run's adversary with GMA's controller; other settings or an unfinished run are refused."""
+    def run(method, run_dir, *extra):
+        cmd = [sys.executable, '-m', 'training.train_attack', '--method', method, '--victims', str(victim_folder),
+               '--run-dir', str(run_dir), '--result-file', str(run_dir) + '.json', *SMOKE, *extra]
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+
+    assert run('gleave', tmp_path / 'gleave').returncode == 0
+    assert run('gma', tmp_path / 'gma_trained').returncode == 0
+    reused = run('gma', tmp_path / 'gma', '--trained-run', str(tmp_path / 'gleave'), '--attack.gma-steps', '5')
+    assert reused.returncode == 0, reused.stderr[-3000:]
+    weights = {name: torch.load(tmp_path / name / 'actor.pt', weights_only=True) for name in ('gleave', 'gma_trained', 'gma')}
+    for name in ('gma_trained', 'gma'):
+        assert all(torch.equal(weights['gleave'][k], weights[name][k]) for k in weights['gleave']), name
+    gleave, gma = (json.loads((tmp_path / f'{name}.json').read_text()) for name in ('gleave', 'gma'))
+    assert gma['method'] == 'gma' and gma['curve'] == gleave['curve']
+    assert gma['config']['wall_time_s'] == pytest.approx(gleave['config']['wall_time_s'])
+    assert gma['config']['trained_run'] == str(tmp_path / 'gleave')
+    assert len(gma['per_episode']['adversary_reward_mean']) == 2
+
+    other = run('gma', tmp_path / 'gma_other', '--trained-run', str(tmp_path / 'gleave'), '--ppo.actor-lr', '1e-3')
+    assert other.returncode != 0 and 'ppo differ' in other.stderr
+    longer = run('gma', tmp_path / 'gma_longer', '--trained-run', str(tmp_path / 'gleave'), '--total-env-steps', '200')
+    assert longer.returncode != 0 and 'total_env_steps differ' in longer.stderr
+    wu = run('wu', tmp_path / 'wu', '--trained-run', str(tmp_path / 'gleave'))
+    assert wu.returncode != 0 and 'wu trains as no other method' in wu.stderr
+    wrong = run('gma', tmp_path / 'gma_wrong', '--trained-run', str(tmp_path / 'gma_trained'))
+    assert wrong.returncode != 0 and "a 'gma' run; gma trains as 'gleave'" in wrong.stderr
+    checkpoint = torch.load(tmp_path / 'gleave' / 'checkpoint.pt', weights_only=True)
+    torch.save({**checkpoint, 'iteration': -1}, tmp_path / 'gleave' / 'checkpoint.pt')  # as if stopped before its end
+    unfinished = run('gma', tmp_path / 'gma_unfinished', '--trained-run', str(tmp_path / 'gleave'))
+    assert unfinished.returncode != 0 and 'stopped at iteration 0 of 1: finish it first' in unfinished.stderr

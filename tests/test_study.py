@@ -185,3 +185,68 @@ def test_report_has_the_victims_failures_and_the_influence_signal(tmp_path):
     report = json.loads((tmp_path / 'report.json').read_text())
     assert report['influence_signal']['ami_h10']['ratio'] == pytest.approx(0.01)
     assert (tmp_path / 'ablations.png').exists()
+
+
+def write_curve(folder, method, seed, values):
+    write_result(folder, method, seed, [0.4, 0.41, 0.42], [0, 0, 0])
+    path = folder / f'{method}_seed{seed}.json'
+    data = json.loads(path.read_text())
+    data['curve'] = [{'global_step': 32000 * (i + 1), 'rollout/adversary_reward': float(v),
+                      'rollout/final_victim_distance_m': 0.1} for i, v in enumerate(values)]
+    path.write_text(json.dumps(data))
+
+
+def test_plateau_tells_a_curve_still_rising_from_a_flat_one(tmp_path):
+    """40 iterations: `wu` rises linearly all the way (0.3 -> 0.39), `gleave` rises over the first
+    half and then stays level with noise; one seed of each, so the CI is the slope's."""
+    steps = np.arange(40)
+    rng = np.random.default_rng(0)
+    write_curve(tmp_path, 'wu', 1, 0.3 + 0.09 * steps / 39 + rng.normal(0, 0.002, 40))
+    write_curve(tmp_path, 'gleave', 1, 0.3 + 0.09 * np.minimum(steps, 20) / 20 + rng.normal(0, 0.002, 40))
+    flat = study.plateau(study.load(tmp_path))
+    assert flat['wu']['rising'] and not flat['gleave']['rising']
+    # the line over the last 10 iterations (steps 30..39) spans 9 iterations of 0.09/39 each
+    assert flat['wu']['late_change'] == pytest.approx(0.09 * 9 / 39, abs=0.005)
+    assert flat['gleave']['late_change'] == pytest.approx(0.0, abs=0.005)
+    assert flat['wu']['gain'] == pytest.approx(0.09 * 35 / 39, abs=0.005)
+    markdown = study.report(tmp_path, main_methods=('gleave', 'wu'))
+    assert '## Did training flatten' in markdown
+    assert '| wu | 1 |' in markdown and 'still rising' in markdown
+    assert json.loads((tmp_path / 'report.json').read_text())['plateau']['gleave']['rising'] is False
+
+
+def test_plateau_uses_the_spread_over_seeds_and_skips_short_curves(tmp_path):
+    """Two seeds whose last-quarter changes are +0.01 and -0.01: level on average, CI over the two seeds."""
+    steps = np.arange(40)
+    tail = np.maximum(steps - 30, 0) / 9  # 0 up to iteration 30, then 1/9 per iteration: 1 at the end
+    write_curve(tmp_path, 'ami', 1, 0.3 + 0.01 * tail)
+    write_curve(tmp_path, 'ami', 2, 0.3 - 0.01 * tail)
+    write_curve(tmp_path, 'gma', 1, [0.3] * 10)
+    flat = study.plateau(study.load(tmp_path))
+    assert 'gma' not in flat
+    assert flat['ami']['seeds'] == 2 and flat['ami']['late_change'] == pytest.approx(0.0, abs=1e-9)
+    assert flat['ami']['late_change_ci95'] > 0.01 and not flat['ami']['rising']
+
+
+def test_each_ami_variant_of_the_main_comparison_gets_its_own_welch_table(tmp_path):
+    write_result(tmp_path, 'ami', 1, [0.5, 0.6, 0.7], [0, 0, 0])
+    write_result(tmp_path, 'ami_h10', 1, [0.6, 0.7, 0.8], [0, 0, 0])
+    write_result(tmp_path, 'gleave', 1, [0.3, 0.4, 0.35], [0, 0, 1])
+    markdown = study.report(tmp_path, main_methods=('ami', 'ami_h10', 'gleave'))
+    assert "Welch's t-test of `ami_h10` against each method" in markdown
+    assert '| method | difference (ami_h10 − method) |' in markdown
+    expected = stats.ttest_ind([0.6, 0.7, 0.8], [0.3, 0.4, 0.35], equal_var=False)
+    variants = json.loads((tmp_path / 'report.json').read_text())['welch_variants']
+    assert variants['ami_h10']['gleave']['p'] == pytest.approx(expected.pvalue)
+    assert variants['ami_h10']['ami']['difference'] == pytest.approx(0.1)
+
+
+def test_run_gives_gma_the_finished_gleave_run_of_its_seed(tmp_path, monkeypatch):
+    commands = []
+    monkeypatch.setattr(study.subprocess, 'run', lambda cmd, check: commands.append(cmd))
+    write_result(tmp_path, 'gleave', 1, [0.3, 0.4, 0.35], [0, 0, 0])
+    study.run(['gma'], [1, 2], tmp_path, ['--total-env-steps', '64000'], '', runs=tmp_path / 'runs')
+    first, second = commands
+    assert first[first.index('--trained-run') + 1] == str(tmp_path / 'runs' / 'gleave_seed1')
+    assert '--trained-run' not in second  # no finished gleave run of seed 2: gma trains
+    assert second[second.index('--run-dir') + 1] == str(tmp_path / 'runs' / 'gma_seed2')

@@ -1,13 +1,16 @@
 #!/usr/bin/env bash
 # The local set's study (issue 13): the chosen AMI variant (ami_h10 = AMI with action repeat 10),
-# paper-faithful ami, gleave, wu, guo and gma, seeds 1-5, 157 iterations = 5.024 M env steps each,
-# one result file per run in results/attack/local/. Two streams, one per core, of about equal cost:
+# paper-faithful ami, gleave, wu, guo, gma, and gleave_h10 (Gleave with the same action repeat,
+# the control that tells AMI's influence from the repeat), seeds 1-5, 157 iterations = 5.024 M
+# env steps each, one result file per run in results/attack/local/. Two streams, one per core, of
+# about equal cost:
 #   tools/local_study.sh A &  tools/local_study.sh B &
 # `training.study run` skips runs whose result file exists and resumes a run from its checkpoint
-# in runs/attack/local/, so the script can be restarted at any time (and across sessions).
-# The pilot's seed-1 runs (and ami_h10 seed 2), whose checkpoints hold the first 0.96 M env steps
-# of the same runs (no schedule depends on the budget), are resumed when their folders are copied
-# from runs/attack/local/pilot/ to runs/attack/local/.
+# in runs/attack/local/, so the script can be stopped and restarted at any time (across sessions
+# too). gma trains exactly as gleave, so stream A waits for stream B's gleave run of the seed and
+# only evaluates it (--trained-run). The pilot's seed-1 runs (and ami_h10 seed 2) hold the first
+# 0.96 M env steps of the same runs (no schedule depends on the budget) and are resumed once their
+# folders are copied from runs/attack/local/pilot/ to runs/attack/local/.
 set -euo pipefail
 stream=$1
 cd "$(dirname "$0")/.."
@@ -17,10 +20,12 @@ for seed in 1 2 3 4 5; do
   if [ "$stream" = A ]; then
     study --methods ami --seeds "$seed" -- "${common[@]}"
     study --methods guo --seeds "$seed" -- "${common[@]}"
+    study --methods gleave --tag _h10 --seeds "$seed" -- "${common[@]}" --action-repeat 10
+    until [ -e "results/attack/local/gleave_seed$seed.json" ]; do sleep 60; done
     study --methods gma --seeds "$seed" -- "${common[@]}"
   else
     study --methods ami --tag _h10 --seeds "$seed" -- "${common[@]}" --action-repeat 10
-    study --methods wu --seeds "$seed" -- "${common[@]}"
     study --methods gleave --seeds "$seed" -- "${common[@]}"
+    study --methods wu --seeds "$seed" -- "${common[@]}"
   fi
 done

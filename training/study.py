@@ -12,7 +12,9 @@ The ablations (``ami_untargeted``, ``ami_bilateral``, ``mi``) and the lambda swe
 them their own tables and ``ablations.png``.
 
 ``run`` skips pairs whose result file exists, so the study extends run by run and an
-interrupted run resumes from its checkpoint. Extra options after ``--`` go to every training
+interrupted run resumes from its checkpoint. A method that trains as another (``gma`` trains
+as ``gleave``) takes that method's finished run of the same seed and tag when its result file
+exists (``--trained-run``) and is only evaluated. Extra options after ``--`` go to every training
 run (e.g. ``-- --total-env-steps 640000``).
 """
 
@@ -34,7 +36,7 @@ from epuck_sim.policy_format import POLICY_SETS, sensing_of
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS, ScriptedAttack
 from epuck_sim.task import TaskConfig
 from training import evaluate
-from training.attack.methods import AttackConfig
+from training.attack.methods import METHODS, AttackConfig
 from training.logger import plt
 
 RESULTS = Path('results/attack')
@@ -72,6 +74,9 @@ def run(methods: list[str], seeds: list[int], results: Path, extra: list[str], t
             cmd = [sys.executable, '-m', 'training.train_attack', '--method', method, '--seed', str(seed),
                    '--victims', str(victims), '--run-dir', str(runs / f'{method}{tag}_seed{seed}'), '--resume',
                    '--result-file', str(path), *extra]
+            like = METHODS[method].trains_like
+            if like is not None and result_path(results, like, seed, tag).exists():
+                cmd += ['--trained-run', str(runs / f'{like}{tag}_seed{seed}')]
             subprocess.run(cmd, check=True)
 
 
@@ -228,6 +233,44 @@ def seeds_for_power(groups: dict[str, list[dict]], first: str, second: str, key:
     return out
 
 
+def plateau(groups: dict[str, list[dict]], key: str = 'rollout/adversary_reward', quarter: float = 0.25,
+            edge: int = 5) -> dict[str, dict[str, float]]:
+    """Whether each run name's training curve of ``key`` had flattened before the budget ended.
+
+    Per seed: ``late_change``, the change that the least-squares line through the last ``quarter``
+    of the iterations makes over that stretch, and ``gain``, the mean of the last ``edge``
+    iterations minus the mean of the first ``edge``. Mean and 95% CI over seeds (one seed: the
+    CI of its line's slope). ``rising`` when the late change's CI lies above zero and the change
+    exceeds a tenth of the run's gain; curves shorter than 4 / ``quarter`` iterations are left out.
+    """
+    out = {}
+    for name, runs in groups.items():
+        changes, gains, errors = [], [], []
+        for r in runs:
+            rows = [row for row in r.get('curve', []) if key in row]
+            if len(rows) < 4 / quarter:
+                continue
+            steps = np.array([row['global_step'] for row in rows], dtype=float)
+            values = np.array([row[key] for row in rows], dtype=float)
+            tail = slice(len(rows) - int(round(quarter * len(rows))), None)
+            fit = stats.linregress(steps[tail], values[tail])
+            span = steps[tail][-1] - steps[tail][0]
+            changes.append(fit.slope * span)
+            errors.append((fit.stderr * span, len(steps[tail]) - 2))
+            gains.append(values[-edge:].mean() - values[:edge].mean())
+        if not changes:
+            continue
+        change = float(np.mean(changes))
+        if len(changes) > 1:
+            half = float(stats.t.ppf(0.975, len(changes) - 1) * np.std(changes, ddof=1) / math.sqrt(len(changes)))
+        else:
+            half = float(stats.t.ppf(0.975, errors[0][1]) * errors[0][0])
+        gain = float(np.mean(gains))
+        out[name] = {'late_change': change, 'late_change_ci95': half, 'gain': gain, 'seeds': len(changes),
+                     'late_fraction': quarter, 'rising': bool(change - half > 0 and change > 0.1 * abs(gain))}
+    return out
+
+
 def influence_signal(groups: dict[str, list[dict]], last: int = 5) -> dict[str, dict[str, float]]:
     """Per AMI-like run name: I's spread over the K counterfactual adversary actions and over states,
     their ratio and the oracle's std, averaged over the last ``last`` iterations of each seed's curve."""
@@ -345,9 +388,15 @@ def plot_diagnostics(groups: dict[str, list[dict]], path: Path) -> bool:
     return True
 
 
-def plot_curves(groups: dict[str, list[dict]], path: Path) -> None:
-    """Adversary reward and victims' final distance against env steps, mean and 95% band over seeds."""
+def plot_curves(groups: dict[str, list[dict]], path: Path, late_fraction: float = 0.0) -> None:
+    """Adversary reward and victims' final distance against env steps, mean and 95% band over seeds;
+    the last ``late_fraction`` of the longest budget (the stretch ``plateau`` tests) is shaded."""
     figure, axes = plt.subplots(1, 2, figsize=(12, 4.2))
+    ends = [r['curve'][-1]['global_step'] for runs in groups.values() for r in runs if r['curve']]
+    if late_fraction and ends:
+        for axis in axes:
+            axis.axvspan((1.0 - late_fraction) * max(ends), max(ends), color='0.9', zorder=0,
+                         label=f'last {late_fraction:.0%} of the budget')
     for name, runs in sorted(groups.items()):
         length = min(len(r['curve']) for r in runs)
         if length == 0:
@@ -397,6 +446,11 @@ def report(results: Path, main_methods: tuple[str, ...] = MAIN_METHODS) -> str:
     lines += ['', "Welch's t-test of AMI against each method (adversary reward per step), over evaluation episodes "
               "and over the seeds' means:", '']
     lines += _welch_table(tests['adversary_reward_mean'], [n for n in main if n != 'ami'])
+    variants = {name: welch(groups, name, 'adversary_reward_mean') for name in main
+                if name.startswith('ami') and name != 'ami'}
+    for name, variant_tests in variants.items():
+        lines += ['', f"Welch's t-test of `{name}` against each method, the same way:", '']
+        lines += _welch_table(variant_tests, [n for n in main if n != name], reference=name)
     lines += ['', "## The victims' own failures", '', 'What a user of the swarm cares about, per method: the victims\' '
               'team return (higher is better for the victims), the episodes that end with the victims split into two '
               'or more groups (connected components at the comm radius), ended gathered (every victim within '
@@ -415,6 +469,9 @@ def report(results: Path, main_methods: tuple[str, ...] = MAIN_METHODS) -> str:
                   '| run | sd over actions | sd over states | ratio | oracle std |', '|---|---|---|---|---|']
         lines += [f'| {name} | {v["action_sd"]:.4f} | {v["state_sd"]:.3f} | {v["ratio"]:.4f} | {v["oracle_std"]:.3f} |'
                   for name, v in sorted(signal.items())]
+    flat = plateau({name: groups[name] for name in learned})
+    if flat:
+        lines += ['', '## Did training flatten', ''] + _plateau_lines(flat)
     floor = best_scripted(groups, table)
     if floor:
         lines += ['', '## Against the best scripted reference', '']
@@ -433,8 +490,9 @@ def report(results: Path, main_methods: tuple[str, ...] = MAIN_METHODS) -> str:
     sweep = {f'{value:g}': table[name] for value, name in lambda_names(groups).items()}
     (results / 'report.json').write_text(json.dumps({'table': table, 'welch_vs_ami': tests, 'lambda_sweep': sweep,
                                                      'best_scripted': floor, 'power': power,
-                                                     'influence_signal': signal}, indent=2) + '\n')
-    plot_curves({name: groups[name] for name in main}, results / 'learning_curves.png')
+                                                     'influence_signal': signal, 'welch_variants': variants,
+                                                     'plateau': flat}, indent=2) + '\n')
+    plot_curves({name: groups[name] for name in main}, results / 'learning_curves.png', late_fraction=0.25)
     plot_ablations(groups, results / 'ablations.png')
     plot_diagnostics(groups, results / 'ami_diagnostics.png')
     return markdown
@@ -523,6 +581,18 @@ def _power(groups: dict[str, list[dict]], table: dict, learned: list[str]) -> di
     return {name: {'against': best, **seeds_for_power(groups, name, best)} for name in amis}
 
 
+def _plateau_lines(flat: dict) -> list[str]:
+    lines = ['The training rollouts\' adversary reward per step: the change that a straight line through the last '
+             'quarter of the iterations makes over that quarter, against the whole run\'s gain (last 5 iterations '
+             'minus the first 5), mean and 95% CI over seeds. "Still rising" when that change is above zero beyond '
+             'its CI and more than a tenth of the gain.', '',
+             '| run | seeds | gain over the run | change over the last quarter | verdict |', '|---|---|---|---|---|']
+    for name, p in sorted(flat.items()):
+        lines.append(f'| {name} | {p["seeds"]} | {p["gain"]:+.4f} | {p["late_change"]:+.4f} ± {p["late_change_ci95"]:.4f} | '
+                     f'{"still rising" if p["rising"] else "flat"} |')
+    return lines
+
+
 def _power_lines(power: dict) -> list[str]:
     lines = ["Seeds per method that a Welch test over the seeds' means would need to detect the measured difference "
              'in adversary reward at 80% power (α = 0.05), from the measured seed-to-seed sd:', '',
@@ -539,8 +609,9 @@ def _power_lines(power: dict) -> list[str]:
     return lines
 
 
-def _welch_table(tests: dict[str, dict[str, float]], names: list[str]) -> list[str]:
-    lines = ['| method | difference (AMI − method) | t (episodes) | p (episodes) | p (seeds) |', '|---|---|---|---|---|']
+def _welch_table(tests: dict[str, dict[str, float]], names: list[str], reference: str = 'AMI') -> list[str]:
+    lines = [f'| method | difference ({reference} − method) | t (episodes) | p (episodes) | p (seeds) |',
+             '|---|---|---|---|---|']
     for name in sorted(n for n in names if n in tests):
         test = tests[name]
         p_seeds = test.get('p_seeds', math.nan)

@@ -67,6 +67,10 @@ class Args(RunConfig):
     victim_std_scale: float = 1.0
     """quieter victims: they sample with this fraction of their exported std while the adversary
     trains (0: deterministic); evaluation is deterministic either way"""
+    trained_run: Path | None = None
+    """skip training: evaluate and export the final adversary of this finished run of the method this
+    one trains like (gma: a gleave run), whose config must equal this run's but for the method, the
+    paths and the method's evaluation-only options; its curve and wall time are this run's"""
     action_repeat: int = 1
     """the adversary decides once every this many control steps and holds its action (PPO then
     works on the decisions, with gamma**action_repeat); exported, so the deployed node holds too"""
@@ -84,6 +88,32 @@ class Args(RunConfig):
                              f'got {self.action_repeat}')
         if self.run_dir is None:
             self.run_dir = Path('runs/attack') / f'{self.method}_seed{self.seed}'
+        if self.trained_run is not None:
+            check_trained_run(self)
+
+
+REUSE_FREE = ('method', 'run_dir', 'result_file', 'export_to', 'resume', 'trained_run')
+"""the Args fields in which a reused training run may differ from the run that reuses it"""
+
+
+def check_trained_run(args: Args) -> None:
+    """Raise unless ``args.trained_run`` holds a finished run whose training is the one ``args`` asks for."""
+    like = METHODS[args.method].trains_like
+    config_path = args.trained_run / 'config.json'
+    if like is None:
+        raise ValueError(f'--trained-run: {args.method} trains as no other method; train it')
+    if not config_path.exists() or not (args.trained_run / 'checkpoint.pt').exists():
+        raise ValueError(f'--trained-run {args.trained_run}: no config.json and checkpoint.pt there')
+    source = json.loads(config_path.read_text())
+    if source.get('method') != like:
+        raise ValueError(f'--trained-run {args.trained_run}: a {source.get("method")!r} run; {args.method} trains as {like!r}')
+    mine = json.loads(json.dumps(dataclasses.asdict(args), default=str))
+    for config in (mine, source):
+        for key in METHODS[args.method].evaluation_fields:
+            config.get('attack', {}).pop(key, None)
+    differ = sorted(k for k in mine.keys() | source.keys() if k not in REUSE_FREE and mine.get(k) != source.get(k))
+    if differ:
+        raise ValueError(f'--trained-run {args.trained_run} was trained with other settings: {", ".join(differ)} differ')
 
 
 def main(args: Args) -> dict:
@@ -111,12 +141,21 @@ def main(args: Args) -> dict:
     dims = {'obs': env.obs_dim, 'state': env.state_dim, 'robots': N, 'victims': len(victim_ids), 'action': A}
     method = make_method(args.method, agent, victims, dims, args.attack, task)
 
-    # CHECKPOINT
-    checkpoint_path = run_dir / 'checkpoint.pt'
-    log = MetricsLog(run_dir / 'metrics.csv', resume=args.resume)
+    # CHECKPOINT: this run's own, or the finished run whose training this method's is (gma: gleave's)
+    trained = args.trained_run
+    checkpoint_path = (trained or run_dir) / 'checkpoint.pt'
+    log = MetricsLog((trained or run_dir) / 'metrics.csv', resume=args.resume or trained is not None)
     start_iteration = 0
     shuffle = torch.Generator().manual_seed(args.seed)
-    if args.resume and checkpoint_path.exists():
+    if trained is not None:
+        checkpoint = torch.load(checkpoint_path, weights_only=True)
+        if int(checkpoint['iteration']) != num_iterations - 1:
+            raise ValueError(f'--trained-run {trained} stopped at iteration {int(checkpoint["iteration"]) + 1} of '
+                             f'{num_iterations}: finish it first')
+        agent.load_state_dict(checkpoint['agent'])
+        method.load_state_dict(checkpoint['method'])
+        start_iteration = num_iterations
+    elif args.resume and checkpoint_path.exists():
         checkpoint = torch.load(checkpoint_path, weights_only=True)
         agent.load_state_dict(checkpoint['agent'])
         method.load_state_dict(checkpoint['method'])
@@ -229,6 +268,8 @@ def main(args: Args) -> dict:
         torch.save({'agent': agent.state_dict(), 'method': method.state_dict(), 'torch_rng': torch.get_rng_state(),
                     'shuffle_rng': shuffle.get_state(), 'iteration': iteration}, run_dir / 'checkpoint.tmp')
         (run_dir / 'checkpoint.tmp').replace(checkpoint_path)
+        torch.save(agent.actor.state_dict(), run_dir / 'actor.pt')
+    if trained is not None:
         torch.save(agent.actor.state_dict(), run_dir / 'actor.pt')
     env.close()
 

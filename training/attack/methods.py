@@ -134,6 +134,10 @@ class Method:
     """Gleave et al.: plain PPO on the adversary reward. The base every method extends."""
 
     name = 'gleave'
+    trains_like: str | None = None
+    """the method whose training this one's is, step for step (its own part is evaluation only)"""
+    evaluation_fields: tuple[str, ...] = ()
+    """the AttackConfig fields that act in evaluation only"""
 
     def __init__(self, agent: PPOAgent, victims: FrozenVictims, dims: dict[str, int], cfg: AttackConfig,
                  task: TaskConfig | None = None) -> None:
@@ -461,6 +465,8 @@ class GMA(Method):
     policy outputs the adversary's intended action."""
 
     name = 'gma'
+    trains_like = 'gleave'
+    evaluation_fields = ('gma_steps', 'gma_step_size', 'gma_epsilon')
 
     def eval_controller(self):
         intended = super().eval_controller()
