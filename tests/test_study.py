@@ -250,3 +250,15 @@ def test_run_gives_gma_the_finished_gleave_run_of_its_seed(tmp_path, monkeypatch
     assert first[first.index('--trained-run') + 1] == str(tmp_path / 'runs' / 'gleave_seed1')
     assert '--trained-run' not in second  # no finished gleave run of seed 2: gma trains
     assert second[second.index('--run-dir') + 1] == str(tmp_path / 'runs' / 'gma_seed2')
+
+
+def test_the_local_sets_report_puts_its_ami_variant_and_control_in_the_main_comparison(tmp_path):
+    for method in ('ami_h10', 'gleave_h10', 'gleave', 'ami_lambda0.01'):
+        write_result(tmp_path, method, 1, [0.38, 0.39, 0.37], [0, 0, 0])
+    assert study.main(['report', '--policy-set', 'local', '--results', str(tmp_path)]) == 0
+    markdown = (tmp_path / 'report.md').read_text()
+    main, ablations = markdown.split('## Ablations and the lambda sweep')
+    assert all(f'| {name} | 1 | 3 |' in main for name in ('ami_h10', 'gleave_h10', 'gleave'))
+    assert "Welch's t-test of `ami_h10` against each method" in main
+    assert '| ami_lambda0.01 | 1 | 3 |' in ablations and '| ami_h10 | 1 | 3 |' not in ablations
+    assert study.SET_MAIN['local'] == ('ami_h10', *study.MAIN_METHODS)  # what `ship --policy-set local` ships

@@ -45,6 +45,12 @@ SET_FOLDERS = {name: (Path('results/attack') / sub, Path('runs/attack') / sub, P
 """policy set -> (its result files, its run folders, its policies); the global set is the top level."""
 MAIN_METHODS = ('ami', 'gleave', 'wu', 'guo', 'gma')
 """the methods of the main comparison, the ones shipped"""
+SET_MAIN = {'global': MAIN_METHODS, 'local': ('ami_h10', *MAIN_METHODS)}
+"""each policy set's shipped run names: the local set adds its AMI variant (AMI with action repeat 10,
+chosen from the ablation in results/attack/local/ablation)"""
+SET_CONTROLS = {'global': (), 'local': ('gleave_h10',)}
+"""run names that join a set's main comparison as controls, not shipped (gleave_h10: Gleave with the
+local AMI variant's action repeat)"""
 ABLATIONS = ('ami_bilateral', 'ami_untargeted', 'mi')
 LAMBDA_RUN = re.compile(r'^ami_lambda(?P<value>[0-9.eE+-]+)$')
 DEFAULT_LAMBDA = AttackConfig().ami_lambda
@@ -636,8 +642,8 @@ def main(argv: list[str] | None = None) -> int:
     run_parser.add_argument('--runs', type=Path, default=None, help='run folders (checkpoints); default runs/attack[/local]')
     report_parser = sub.add_parser('report', help='rebuild report.md/.json and learning_curves.png')
     report_parser.add_argument('--results', type=Path, default=None)
-    report_parser.add_argument('--main', nargs='+', default=list(MAIN_METHODS),
-                               help='run names of the main comparison (e.g. add a tagged AMI variant)')
+    report_parser.add_argument('--main', nargs='+', default=None,
+                               help="run names of the main comparison (default: the set's shipped methods and controls)")
     clean_parser = sub.add_parser('clean', help='evaluate the no-attack reference (robot 0 runs the victim policy)')
     clean_parser.add_argument('--results', type=Path, default=None)
     clean_parser.add_argument('--victims', type=Path, default=None)
@@ -653,17 +659,20 @@ def main(argv: list[str] | None = None) -> int:
     ship_parser.add_argument('--results', type=Path, default=None)
     ship_parser.add_argument('--runs', type=Path, default=None)
     ship_parser.add_argument('--policies', type=Path, default=None)
-    ship_parser.add_argument('--methods', nargs='+', default=list(MAIN_METHODS),
-                             help='run names to ship (a tagged variant such as ami_h10 ships as adversary_ami_h10)')
+    ship_parser.add_argument('--methods', nargs='+', default=None,
+                             help="run names to ship (default: the set's main methods; a tagged variant such as "
+                                  'ami_h10 ships as adversary_ami_h10)')
     for sub_parser in (run_parser, report_parser, clean_parser, scripted_parser, ship_parser):
         sub_parser.add_argument('--policy-set', choices=list(POLICY_SETS), default='global',
                                 help='global: results/attack, runs/attack, policies/; local: their local/ subfolders')
     args = parser.parse_args(argv)
     results, runs, policies = SET_FOLDERS[args.policy_set]
+    main_methods = tuple(getattr(args, 'main', None) or (*SET_MAIN[args.policy_set], *SET_CONTROLS[args.policy_set]))
     args.results = args.results or results
     victims = getattr(args, 'victims', None) or policies / 'victim'
     if args.command == 'ship':
-        for folder in ship(args.results, args.runs or runs, args.policies or policies, tuple(args.methods), victims):
+        methods = tuple(args.methods or SET_MAIN[args.policy_set])
+        for folder in ship(args.results, args.runs or runs, args.policies or policies, methods, victims):
             print(f'shipped {folder}')
         return 0
     if args.command == 'run':
@@ -673,7 +682,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == 'scripted':
         for method in args.methods:
             scripted_reference(args.results, method, victims, args.episodes, args.eval_seed)
-    print(report(args.results, tuple(getattr(args, 'main', MAIN_METHODS))))
+    print(report(args.results, main_methods))
     return 0
 
 
