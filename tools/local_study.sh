@@ -11,9 +11,33 @@
 # only evaluates it (--trained-run). The pilot's seed-1 runs (and ami_h10 seed 2) hold the first
 # 0.96 M env steps of the same runs (no schedule depends on the budget) and are resumed once their
 # folders are copied from runs/attack/local/pilot/ to runs/attack/local/.
+#   tools/local_study.sh save      after stopping both streams: copy each unfinished run's checkpoint
+#                                  to results/attack/local/unfinished/ (committed, for a fresh clone)
+#   tools/local_study.sh restore   before starting them on a fresh clone: copy those back
 set -euo pipefail
 stream=$1
 cd "$(dirname "$0")/.."
+runs=runs/attack/local results=results/attack/local
+if [ "$stream" = save ]; then
+  rm -rf "$results/unfinished"
+  for run in "$runs"/*_seed*/; do
+    name=$(basename "$run")
+    [ -e "$results/$name.json" ] || [ ! -e "$run/checkpoint.pt" ] && continue
+    mkdir -p "$results/unfinished/$name"
+    cp "$run"/{checkpoint.pt,metrics.csv,config.json} "$results/unfinished/$name/"
+    echo "saved $name"
+  done
+  exit 0
+fi
+if [ "$stream" = restore ]; then
+  for run in "$results"/unfinished/*/; do
+    [ -d "$run" ] || continue
+    name=$(basename "$run")
+    [ -e "$runs/$name/checkpoint.pt" ] && continue
+    mkdir -p "$runs/$name" && cp "$run"/* "$runs/$name/" && echo "restored $name"
+  done
+  exit 0
+fi
 common=(--total-env-steps 5024000 --num-workers 1 --torch-threads 1)
 study() { tools/shell python -m training.study run --policy-set local "$@"; }
 for seed in 1 2 3 4 5; do
