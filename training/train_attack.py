@@ -123,6 +123,7 @@ def main(args: Args) -> dict:
     cfg = dataclasses.replace(args.ppo, gamma=args.ppo.gamma ** H)  # discount per decision
     num_iterations = args.num_iterations
     torch.manual_seed(args.seed)
+    torch.set_num_threads(args.torch_threads)  # the rollout sets 1 thread, the update this many
 
     # VICTIMS AND ENVIRONMENTS: robot adversary_id is driven by the adversary; the sensing
     # (comm radius) and the reward cap are the victims' own, from their policy.json
