@@ -45,7 +45,7 @@ for seed in 1 2 3 4 5; do
     study --methods ami --seeds "$seed" -- "${common[@]}"
     study --methods guo --seeds "$seed" -- "${common[@]}"
     study --methods gleave --tag _h10 --seeds "$seed" -- "${common[@]}" --action-repeat 10
-    until [ -e "results/attack/local/gleave_seed$seed.json" ]; do sleep 60; done
+    until [ -e "$results/gleave_seed$seed.json" ]; do sleep 60; done
     study --methods gma --seeds "$seed" -- "${common[@]}"
   else
     study --methods ami --tag _h10 --seeds "$seed" -- "${common[@]}" --action-repeat 10

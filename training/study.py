@@ -481,7 +481,7 @@ def report(results: Path, main_methods: tuple[str, ...] = MAIN_METHODS) -> str:
     floor = best_scripted(groups, table)
     if floor:
         lines += ['', '## Against the best scripted reference', '']
-        lines += _floor_lines(floor, [n for n in main if n not in ('clean', *scripted)])
+        lines += _floor_lines(floor, learned)
     if ablations:
         lines += ['', '## Ablations and the lambda sweep', '',
                   'AMI without the unilateral filter (`ami_bilateral`), without the target (`ami_untargeted`), '
