@@ -262,3 +262,42 @@ def test_the_local_sets_report_puts_its_ami_variant_and_control_in_the_main_comp
     assert "Welch's t-test of `ami_h10` against each method" in main
     assert '| ami_lambda0.01 | 1 | 3 |' in ablations and '| ami_h10 | 1 | 3 |' not in ablations
     assert study.SET_MAIN['local'] == ('ami_h10', *study.MAIN_METHODS)  # what `ship --policy-set local` ships
+
+
+def test_the_report_opens_with_one_row_per_run_against_the_best_scripted_reference(tmp_path):
+    for method, seed, split in (('ami_h10', 1, [1.0, 0.0, 0.0]), ('ami_h10', 2, [0.0, 1.0, 1.0]),
+                                ('gleave', 1, [0.0, 0.0, 0.0]), ('flee', 0, [0.0, 0.0, 0.0])):
+        rewards = {'flee': [0.50, 0.52, 0.51], 'gleave': [0.40, 0.42, 0.44]}.get(method, [0.6, 0.62, 0.64])
+        write_result(tmp_path, method, seed, rewards, [0, 1, 0] if method == 'gleave' else [0, 0, 0])
+        path = tmp_path / f'{method}_seed{seed}.json'
+        data = json.loads(path.read_text())
+        data['per_episode'].update(victim_return=[-200.0, -210.0, -220.0], split_final=split)
+        path.write_text(json.dumps(data))
+    markdown = study.report(tmp_path, main_methods=('ami_h10', 'gleave'))
+    glance = markdown.split('## At a glance')[1].split('## Every run')[0]
+    rows = [line for line in glance.splitlines() if line.startswith('| ') and not line.startswith('| robot 0')]
+    assert [row.split(' | ')[0] for row in rows] == ['| ami_h10', '| gleave', '| flee (scripted)']
+    versus = stats.ttest_ind([0.6, 0.62, 0.64] * 2, [0.50, 0.52, 0.51], equal_var=False)
+    assert rows[0].startswith('| ami_h10 | 2 | 0.6200 ± ') and f'| +0.1100, {versus.pvalue:.2g} |' in rows[0]
+    assert '| -210.0 ± ' in rows[0] and '| 3 of 6 | 0% |' in rows[0], 'splits are counted over every episode of every seed'
+    assert '| 0 of 3 | 33% |' in rows[1] and rows[2].startswith('| flee (scripted) |  | 0.5100 ± ')
+
+
+def test_report_json_is_strict_json_and_power_compares_ami_with_the_best_baseline_and_each_control(tmp_path):
+    for seed, shift in ((1, 0.0), (2, 0.02)):
+        write_result(tmp_path, 'ami_h10', seed, [0.50 + shift] * 3, [0, 0, 0])
+        write_result(tmp_path, 'wu', seed, [0.48 + shift] * 3, [0, 0, 0])
+    write_result(tmp_path, 'gleave', 1, [0.30] * 3, [0, 0, 0])
+    write_result(tmp_path, 'gleave_h10', 1, [0.49] * 3, [0, 0, 0])
+    study.report(tmp_path, main_methods=('ami_h10', 'wu', 'gleave', 'gleave_h10'))
+
+    def refuse(constant):
+        raise ValueError(f'{constant} is not JSON')
+
+    report = json.loads((tmp_path / 'report.json').read_text(), parse_constant=refuse)
+    assert report['welch_variants']['ami_h10']['gleave']['p_seeds'] is None, 'one gleave seed: no test over seeds'
+    power = {(row['run'], row['against']): row for row in report['power']}
+    assert set(power) == {('ami_h10', 'wu'), ('ami_h10', 'gleave_h10')}, 'the best paper baseline and the control'
+    expected = study.seeds_for_power(study.load(tmp_path), 'ami_h10', 'wu')
+    assert power[('ami_h10', 'wu')]['seeds_needed'] == expected['seeds_needed'] == 9  # d = 0.02 / 0.0141
+    assert power[('ami_h10', 'gleave_h10')]['seeds_needed'] is None and power[('ami_h10', 'gleave_h10')]['seeds'] == [2, 1]

@@ -447,8 +447,12 @@ def report(results: Path, main_methods: tuple[str, ...] = MAIN_METHODS) -> str:
     scripted = [name for name in groups if name in SCRIPTED_ATTACKS]
     main = [name for name in groups if name in (*main_methods, 'clean', *scripted)]
     ablations = [name for name in groups if name not in main]
+    learned = [n for n in main if n not in ('clean', *scripted)]
+    flat = plateau({name: groups[name] for name in learned})
+    floor = best_scripted(groups, table)
     lines = _budget_lines(groups)
-    lines += _table(table, main)
+    lines += ['## At a glance', ''] + _glance_lines(groups, table, learned, floor, flat)
+    lines += ['', '## Every run', ''] + _table(table, main)
     lines += ['', "Welch's t-test of AMI against each method (adversary reward per step), over evaluation episodes "
               "and over the seeds' means:", '']
     lines += _welch_table(tests['adversary_reward_mean'], [n for n in main if n != 'ami'])
@@ -463,7 +467,6 @@ def report(results: Path, main_methods: tuple[str, ...] = MAIN_METHODS) -> str:
               f'{evaluate.GATHER_RADIUS_M} m of their centroid), the time to gather, and the episodes with a lured '
               'victim.', '']
     lines += _victim_table(table, main)
-    learned = [n for n in main if n not in ('clean', *scripted)]
     power = _power(groups, table, learned)
     if power:
         lines += ['', '## How many seeds would settle it', ''] + _power_lines(power)
@@ -475,10 +478,8 @@ def report(results: Path, main_methods: tuple[str, ...] = MAIN_METHODS) -> str:
                   '| run | sd over actions | sd over states | ratio | oracle std |', '|---|---|---|---|---|']
         lines += [f'| {name} | {v["action_sd"]:.4f} | {v["state_sd"]:.3f} | {v["ratio"]:.4f} | {v["oracle_std"]:.3f} |'
                   for name, v in sorted(signal.items())]
-    flat = plateau({name: groups[name] for name in learned})
     if flat:
         lines += ['', '## Did training flatten', ''] + _plateau_lines(flat)
-    floor = best_scripted(groups, table)
     if floor:
         lines += ['', '## Against the best scripted reference', '']
         lines += _floor_lines(floor, learned)
@@ -494,10 +495,9 @@ def report(results: Path, main_methods: tuple[str, ...] = MAIN_METHODS) -> str:
     results.mkdir(parents=True, exist_ok=True)
     (results / 'report.md').write_text(markdown)
     sweep = {f'{value:g}': table[name] for value, name in lambda_names(groups).items()}
-    (results / 'report.json').write_text(json.dumps({'table': table, 'welch_vs_ami': tests, 'lambda_sweep': sweep,
-                                                     'best_scripted': floor, 'power': power,
-                                                     'influence_signal': signal, 'welch_variants': variants,
-                                                     'plateau': flat}, indent=2) + '\n')
+    everything = {'table': table, 'welch_vs_ami': tests, 'lambda_sweep': sweep, 'best_scripted': floor,
+                  'power': power, 'influence_signal': signal, 'welch_variants': variants, 'plateau': flat}
+    (results / 'report.json').write_text(json.dumps(_without_nan(everything), indent=2, allow_nan=False) + '\n')
     plot_curves({name: groups[name] for name in main}, results / 'learning_curves.png', late_fraction=0.25)
     plot_ablations(groups, results / 'ablations.png')
     plot_diagnostics(groups, results / 'ami_diagnostics.png')
@@ -535,18 +535,62 @@ def _floor_lines(floor: dict, learned: list[str]) -> list[str]:
     return lines
 
 
+def _without_nan(value):
+    """``value`` with every NaN or infinite float replaced by None (null), so that report.json is strict JSON."""
+    if isinstance(value, dict):
+        return {key: _without_nan(item) for key, item in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_without_nan(item) for item in value]
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+def _label(name: str) -> str:
+    return f'{name} (scripted)' if name in SCRIPTED_ATTACKS else name
+
+
+def _wall_minutes(entry: dict) -> str:
+    """The mean wall time per run of a summarised run name [min]; a dash for references."""
+    minutes = [w / 60 for w in entry['wall_time_s'] if w]
+    return f'{np.mean(minutes):.1f}' if minutes else '—'
+
+
+def _glance_lines(groups: dict[str, list[dict]], table: dict, learned: list[str], floor: dict | None,
+                  flat: dict) -> list[str]:
+    """One row per learned run name, then the best scripted reference and the clean run: the adversary
+    reward, its Welch test against the best scripted reference, the victims' own failures, whether
+    training had flattened and the wall time per run."""
+    best = floor['method'] if floor else None
+    lines = [f'| robot 0 | seeds | adversary reward per step | − {best or "best scripted"}, p | victims\' team return | '
+             'ended split | lured | last-quarter change | wall per run [min] |', '|---|---|---|---|---|---|---|---|---|']
+    order = sorted(learned, key=lambda n: -table[n]['adversary_reward_mean']['episodes']['mean'])
+    for name in order + [n for n in (best, 'clean') if n in table]:
+        entry = table[name]
+        reward = entry['adversary_reward_mean']['episodes']
+        versus = '' if not floor or name not in floor['tests'] else \
+            f'{floor["tests"][name]["difference"]:+.4f}, {floor["tests"][name]["p"]:.2g}'
+        team = entry.get('victim_return', {}).get('episodes')
+        team_cell = f'{team["mean"]:.1f} ± {team["ci95"]:.1f}' if team and team['n'] else '—'
+        splits = [r['per_episode']['split_final'] for r in groups[name] if 'split_final' in r['per_episode']]
+        split_cell = f'{int(round(sum(map(sum, splits))))} of {sum(map(len, splits))}' if splits else '—'
+        late = flat.get(name)
+        late_cell = f'{late["late_change"]:+.4f} ± {late["late_change_ci95"]:.4f}' if late else ''
+        lines.append(f'| {_label(name)} | {len(entry["seeds"]) if name in learned else ""} | '
+                     f'{reward["mean"]:.4f} ± {reward["ci95"]:.4f} | {versus} | {team_cell} | {split_cell} | '
+                     f'{entry["lured_episode_fraction"]:.0%} | {late_cell} | {_wall_minutes(entry)} |')
+    return lines
+
+
 def _table(table: dict, names: list[str]) -> list[str]:
     lines = ['| method | seeds | episodes | adversary reward per step | victims\' final distance [m] | '
              'episodes with a lured victim | wall time per run [min] |', '|---|---|---|---|---|---|---|']
     for name in sorted(names, key=lambda n: -table[n]['adversary_reward_mean']['episodes']['mean']):
         entry = table[name]
         reward, distance = entry['adversary_reward_mean']['episodes'], entry['victim_distance_final_m']['episodes']
-        minutes = [w / 60 for w in entry['wall_time_s'] if w]
-        wall = f'{np.mean(minutes):.1f}' if minutes else '—'
-        label = f'{name} (scripted)' if name in SCRIPTED_ATTACKS else name
-        lines.append(f'| {label} | {len(entry["seeds"])} | {entry["episodes"]} | '
-                     f'{reward["mean"]:.4f} ± {reward["ci95"]:.4f} | '
-                     f'{distance["mean"]:.3f} ± {distance["ci95"]:.3f} | {entry["lured_episode_fraction"]:.0%} | {wall} |')
+        lines.append(f'| {_label(name)} | {len(entry["seeds"])} | {entry["episodes"]} | '
+                     f'{reward["mean"]:.4f} ± {reward["ci95"]:.4f} | {distance["mean"]:.3f} ± {distance["ci95"]:.3f} | '
+                     f'{entry["lured_episode_fraction"]:.0%} | {_wall_minutes(entry)} |')
     return lines
 
 
@@ -577,14 +621,18 @@ def _victim_table(table: dict, names: list[str]) -> list[str]:
     return lines
 
 
-def _power(groups: dict[str, list[dict]], table: dict, learned: list[str]) -> dict | None:
-    """Seeds needed for each AMI row against the best other learned method (by adversary reward)."""
+def _power(groups: dict[str, list[dict]], table: dict, learned: list[str]) -> list[dict] | None:
+    """Seeds needed for each AMI row against the best of the paper's baselines (by adversary reward) and
+    against each control (a tagged baseline such as ``gleave_h10``), one row per pair."""
     amis = [n for n in learned if n.startswith('ami')]
     others = [n for n in learned if not n.startswith('ami')]
     if not amis or not others:
         return None
-    best = max(others, key=lambda n: table[n]['adversary_reward_mean']['episodes']['mean'])
-    return {name: {'against': best, **seeds_for_power(groups, name, best)} for name in amis}
+    baselines = [n for n in others if n in MAIN_METHODS]
+    against = [n for n in others if n not in MAIN_METHODS]
+    if baselines:
+        against.insert(0, max(baselines, key=lambda n: table[n]['adversary_reward_mean']['episodes']['mean']))
+    return [{'run': name, 'against': other, **seeds_for_power(groups, name, other)} for name in amis for other in against]
 
 
 def _plateau_lines(flat: dict) -> list[str]:
@@ -601,10 +649,12 @@ def _plateau_lines(flat: dict) -> list[str]:
 
 def _power_lines(power: dict) -> list[str]:
     lines = ["Seeds per method that a Welch test over the seeds' means would need to detect the measured difference "
-             'in adversary reward at 80% power (α = 0.05), from the measured seed-to-seed sd:', '',
+             'in adversary reward at 80% power (α = 0.05), from the measured seed-to-seed sd, against the best of the '
+             "paper's baselines and against each control:", '',
              '| run | against | difference | seed sd | effect size | seeds now | seeds needed |',
              '|---|---|---|---|---|---|---|']
-    for name, p in power.items():
+    for p in power:
+        name = p['run']
         if math.isnan(p['difference']):
             lines.append(f'| {name} | {p["against"]} | — | — | — | {p["seeds"][0]} vs {p["seeds"][1]} | '
                          'needs two seeds a side |')
