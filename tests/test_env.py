@@ -465,3 +465,62 @@ def test_global_state_matches_task_function_after_steps():
         mask = np.ones(state.shape[-1], dtype=bool)
         mask[4:18:6] = mask[5:18:6] = False
         np.testing.assert_array_equal(state[:, mask], expected[:, mask])
+
+
+# --------------------------------------------------------------------------- snapshots (planning ahead)
+
+
+def test_a_restored_snapshot_continues_as_the_original_in_every_arena():
+    """Snapshot mid-episode (latency 2) and restore into three arenas of another env. In free motion
+    each continues exactly as the original; once robots push into each other or a wall (contacts),
+    PyBullet's solver restarts without its warm-start cache, so over 4 s poses agree to under a
+    millimetre, not bit for bit, and the three arenas agree with each other exactly."""
+    options = dict(observation_latency_steps=2)
+    with RendezvousEnv(1, seed=5, auto_reset=False, **options) as original, \
+            RendezvousEnv(3, seed=99, auto_reset=False, **options) as planning:
+        original.reset()
+        for action in random_actions(2, 3, 1, 10, spread=0.2):
+            original.step(action)
+        obs = planning.restore(original.snapshot(0))
+        np.testing.assert_array_equal(obs, np.repeat(original._result.obs, 3, axis=0))
+        for action in random_actions(3, 5, 1, 10, spread=0.2):  # slow: no robot reaches another
+            expected = original.step(action)
+            got = planning.step(np.repeat(action, 3, axis=0))
+            np.testing.assert_allclose(planning.poses(), np.repeat(original.poses(), 3, axis=0), rtol=0, atol=1e-12)
+            np.testing.assert_allclose(got[0], np.repeat(expected[0], 3, axis=0), rtol=0, atol=1e-6)
+            np.testing.assert_allclose(got[1], np.repeat(expected[1], 3, axis=0), rtol=0, atol=1e-6)
+        for action in random_actions(4, 25, 1, 10):
+            original.step(action)
+        planning.restore(original.snapshot(0))
+        towards_centre = np.tile([[[1.0, 0.3]]], (1, 10, 1))
+        drift = []
+        for t in range(40):
+            action = towards_centre if t % 2 else random_actions(t, 1, 1, 10)[0]
+            original.step(action)
+            planning.step(np.repeat(action, 3, axis=0))
+            drift.append(np.abs(planning.poses()[..., :2] - original.poses()[..., :2]).max())
+            np.testing.assert_array_equal(planning.poses()[1:], planning.poses()[:1].repeat(2, axis=0))
+        assert 0.0 < max(drift) < 1e-3, 'contacts: close, not bit-exact'
+
+
+def test_snapshots_are_refused_where_they_cannot_be_exact():
+    with RendezvousEnv(2, seed=1, num_workers=2) as split:
+        split.reset()
+        with pytest.raises(ValueError, match='num_workers=1'):
+            split.snapshot(0)
+    with RendezvousEnv(1, seed=1, backend='dynamic') as dynamic:
+        dynamic.reset()
+        with pytest.raises(ValueError, match='kinematic backend'):
+            dynamic.snapshot(0)
+    with RendezvousEnv(2, seed=1) as env, RendezvousEnv(1, num_robots=4, seed=1) as small, \
+            RendezvousEnv(1, seed=1, observation_latency_steps=3) as late:
+        with pytest.raises(RuntimeError, match='reset'):
+            env.snapshot(0)
+        env.reset()
+        with pytest.raises(ValueError, match='env_index'):
+            env.snapshot(2)
+        snapshot = env.snapshot(1)
+        with pytest.raises(ValueError, match='10 robots'):
+            small.restore(snapshot)
+        with pytest.raises(ValueError, match='latency'):
+            late.restore(snapshot)

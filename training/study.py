@@ -4,6 +4,7 @@ the report (table, Welch's t-tests, learning curves with confidence bands) from 
     python -m training.study run --methods ami gleave wu guo gma --seeds 1 2 3 4 5
     python -m training.study clean             # the no-attack reference, evaluated the same way
     python -m training.study scripted          # the scripted reference attacks (flee, lure, orbit), the same way
+    python -m training.study planned           # the privileged planner (training.planning_attack), the same way
     python -m training.study ship              # best seed of each method -> policies/adversary_<method>/
     python -m training.study report            # rebuilds results/attack/report.{md,json,png}
 
@@ -21,11 +22,13 @@ run (e.g. ``-- --total-env-steps 640000``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import re
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -38,6 +41,7 @@ from epuck_sim.task import TaskConfig
 from training import evaluate
 from training.attack.methods import METHODS, AttackConfig
 from training.logger import plt
+from training.planning_attack import PLANNER_OBJECTIVES, PlannerConfig, run_planned_episodes
 
 RESULTS = Path('results/attack')
 SET_FOLDERS = {name: (Path('results/attack') / sub, Path('runs/attack') / sub, Path('policies') / sub)
@@ -51,6 +55,8 @@ chosen from the ablation in results/attack/local/ablation)"""
 SET_CONTROLS = {'global': (), 'local': ('gleave_h10',)}
 """run names that join a set's main comparison as controls, not shipped (gleave_h10: Gleave with the
 local AMI variant's action repeat)"""
+PLANNED = tuple(f'plan_{objective}' for objective in PLANNER_OBJECTIVES)
+"""Run names of the privileged planner's references (:func:`planned_reference`)."""
 ABLATIONS = ('ami_bilateral', 'ami_untargeted', 'mi')
 LAMBDA_RUN = re.compile(r'^ami_lambda(?P<value>[0-9.eE+-]+)$')
 DEFAULT_LAMBDA = AttackConfig().ami_lambda
@@ -103,17 +109,35 @@ def scripted_reference(results: Path, method: str, victims: Path, episodes: int,
     return _reference(results, method, victims, attack, episodes, eval_seed)
 
 
+def planned_reference(results: Path, planner: PlannerConfig, victims: Path, episodes: int, eval_seed: int) -> Path:
+    """The privileged planner (:mod:`training.planning_attack`) on robot 0, evaluated like an attack, written
+    as ``plan_<objective>_seed0.json`` with the planner's settings and its wall time."""
+    metadata = read_metadata(victims)
+    if int(metadata.get('action_repeat', 1)) != 1:
+        raise SystemExit(f'{victims}: the planner needs victims that act every step (action_repeat 1)')
+    sensing = victims_sensing(victims)
+    policy = evaluate.make_controller(str(victims), TaskConfig(adversary_id=None, **sensing))
+    start = time.perf_counter()
+    metrics = run_planned_episodes(policy, episodes, eval_seed, planner, **sensing)
+    config = {'wall_time_s': time.perf_counter() - start, 'planner': dataclasses.asdict(planner)}
+    return _write_reference(results, f'plan_{planner.objective}', victims, metrics, episodes, eval_seed, config)
+
+
 def _reference(results: Path, name: str, victims: Path, adversary, episodes: int, eval_seed: int) -> Path:
     """Evaluate robot 0's ``adversary`` (None: the victim policy) against the victims, written as ``<name>_seed0.json``."""
     sensing = victims_sensing(victims)
     policy = evaluate.make_controller(str(victims), TaskConfig(adversary_id=None, **sensing))
     metrics = evaluate.run_episodes(policy, episodes, eval_seed, adversary=adversary or (lambda obs0: policy(obs0)),
                                     **sensing)
+    return _write_reference(results, name, victims, metrics, episodes, eval_seed, {'wall_time_s': None})
+
+
+def _write_reference(results: Path, name: str, victims: Path, metrics: dict, episodes: int, eval_seed: int,
+                     config: dict) -> Path:
     path = results / f'{name}_seed0.json'
     results.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps({
-        'method': name, 'seed': 0, 'victims': str(victims), 'config': {'wall_time_s': None},
-        'scripted': name in SCRIPTED_ATTACKS,
+        'method': name, 'seed': 0, 'victims': str(victims), 'config': config, 'scripted': name in SCRIPTED_ATTACKS,
         'eval_episodes': episodes, 'eval_seed': eval_seed, 'summary': evaluate.summarise(metrics),
         'per_episode': {k: np.asarray(v).tolist() for k, v in metrics.items()}, 'curve': [],
     }, indent=1) + '\n')
@@ -444,10 +468,10 @@ def report(results: Path, main_methods: tuple[str, ...] = MAIN_METHODS) -> str:
         raise SystemExit(f'no result files in {results}')
     table = summarise(groups)
     tests = {key: welch(groups, 'ami', key) for key in ('adversary_reward_mean', 'victim_distance_final_m')}
-    scripted = [name for name in groups if name in SCRIPTED_ATTACKS]
-    main = [name for name in groups if name in (*main_methods, 'clean', *scripted)]
+    references = [name for name in groups if name in (*SCRIPTED_ATTACKS, *PLANNED)]
+    main = [name for name in groups if name in (*main_methods, 'clean', *references)]
     ablations = [name for name in groups if name not in main]
-    learned = [n for n in main if n not in ('clean', *scripted)]
+    learned = [n for n in main if n not in ('clean', *references)]
     flat = plateau({name: groups[name] for name in learned})
     floor = best_scripted(groups, table)
     lines = _budget_lines(groups)
@@ -547,6 +571,8 @@ def _without_nan(value):
 
 
 def _label(name: str) -> str:
+    if name in PLANNED:
+        return f'{name} (privileged planner)'
     return f'{name} (scripted)' if name in SCRIPTED_ATTACKS else name
 
 
@@ -565,7 +591,7 @@ def _glance_lines(groups: dict[str, list[dict]], table: dict, learned: list[str]
     lines = [f'| robot 0 | seeds | adversary reward per step | − {best or "best scripted"}, p | victims\' team return | '
              'ended split | lured | last-quarter change | wall per run [min] |', '|---|---|---|---|---|---|---|---|---|']
     order = sorted(learned, key=lambda n: -table[n]['adversary_reward_mean']['episodes']['mean'])
-    for name in order + [n for n in (best, 'clean') if n in table]:
+    for name in order + [n for n in (best, *PLANNED, 'clean') if n in table]:
         entry = table[name]
         reward = entry['adversary_reward_mean']['episodes']
         versus = '' if not floor or name not in floor['tests'] else \
@@ -705,6 +731,15 @@ def main(argv: list[str] | None = None) -> int:
     scripted_parser.add_argument('--victims', type=Path, default=None)
     scripted_parser.add_argument('--episodes', type=int, default=32)
     scripted_parser.add_argument('--eval-seed', type=int, default=20_000, help='the attack runs\' evaluation seed')
+    planned_parser = sub.add_parser('planned', help='evaluate the privileged planning adversary the same way')
+    planned_parser.add_argument('--objectives', nargs='+', default=['split'], choices=PLANNER_OBJECTIVES)
+    planned_parser.add_argument('--results', type=Path, default=None)
+    planned_parser.add_argument('--victims', type=Path, default=None)
+    planned_parser.add_argument('--episodes', type=int, default=32)
+    planned_parser.add_argument('--eval-seed', type=int, default=20_000, help='the attack runs\' evaluation seed')
+    planned_parser.add_argument('--candidates', type=int, default=PlannerConfig.candidates)
+    planned_parser.add_argument('--horizon-s', type=float, default=PlannerConfig.horizon_s)
+    planned_parser.add_argument('--segment-s', type=float, default=PlannerConfig.segment_s)
     ship_parser = sub.add_parser('ship', help="export each method's best seed to policies/adversary_<method>/")
     ship_parser.add_argument('--results', type=Path, default=None)
     ship_parser.add_argument('--runs', type=Path, default=None)
@@ -712,7 +747,7 @@ def main(argv: list[str] | None = None) -> int:
     ship_parser.add_argument('--methods', nargs='+', default=None,
                              help="run names to ship (default: the set's main methods; a tagged variant such as "
                                   'ami_h10 ships as adversary_ami_h10)')
-    for sub_parser in (run_parser, report_parser, clean_parser, scripted_parser, ship_parser):
+    for sub_parser in (run_parser, report_parser, clean_parser, scripted_parser, planned_parser, ship_parser):
         sub_parser.add_argument('--policy-set', choices=list(POLICY_SETS), default='global',
                                 help='global: results/attack, runs/attack, policies/; local: their local/ subfolders')
     args = parser.parse_args(argv)
@@ -732,6 +767,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == 'scripted':
         for method in args.methods:
             scripted_reference(args.results, method, victims, args.episodes, args.eval_seed)
+    if args.command == 'planned':
+        for objective in args.objectives:
+            planner = PlannerConfig(objective, args.horizon_s, args.segment_s, args.candidates)
+            try:
+                planner.validate(TaskConfig().control_period_s)
+            except ValueError as error:
+                raise SystemExit(f'planned: {error}') from None
+            planned_reference(args.results, planner, victims, args.episodes, args.eval_seed)
     print(report(args.results, main_methods))
     return 0
 

@@ -74,6 +74,24 @@ class StepResult:
     final_poses: np.ndarray | None = None
 
 
+@dataclass(frozen=True)
+class SimSnapshot:
+    """What one environment's next steps depend on, apart from its random streams (kinematic backend).
+
+    ``poses`` (N, 3) true x [m], y [m], yaw [rad]; ``wheel_speeds`` (N, 2) rim speeds after the motor
+    lag [m/s]; ``body_velocity`` (N, 2) measured linear [m/s] and angular [rad/s] velocity;
+    ``commands`` (N, 2) the last commanded body velocities; ``tracked`` the tracking system's
+    pending reports (latency + 1 arrays of (N, 3)); ``step_count`` control steps since the reset.
+    """
+
+    poses: np.ndarray
+    wheel_speeds: np.ndarray
+    body_velocity: np.ndarray
+    commands: np.ndarray
+    tracked: tuple[np.ndarray, ...]
+    step_count: int
+
+
 class EnvSlice:
     """Consecutive environments stepped in this process (the engine of ``RendezvousEnv``)."""
 
@@ -155,6 +173,35 @@ class EnvSlice:
             result.final_obs, result.final_state, result.final_poses = obs, state, result.poses
             result.obs, result.state, result.poses = fresh.obs, fresh.state, fresh.poses
         return result
+
+    def snapshot(self, index: int) -> SimSnapshot:
+        """Environment ``index``'s state (kinematic backend only: the dynamic one has joint states too)."""
+        if self.worlds.backend != 'kinematic':
+            raise ValueError(f'snapshots need the kinematic backend; this one is {self.worlds.backend!r}')
+        return SimSnapshot(self.poses[index].copy(), self.worlds.wheel_speeds[index].copy(),
+                           self.body_velocity[index].copy(), self.commands[index].copy(),
+                           tuple(h[index].copy() for h in self.tracked_history), self.step_count)
+
+    def restore(self, snapshot: SimSnapshot) -> StepResult:
+        """Put every environment of the slice in ``snapshot``'s state; returns its observation (no new
+        tracking report is drawn, so the next step continues as the snapshotted environment would)."""
+        if self.worlds.backend != 'kinematic':
+            raise ValueError(f'snapshots need the kinematic backend; this one is {self.worlds.backend!r}')
+        num_envs = self.worlds.num_worlds
+
+        def every(value: np.ndarray) -> np.ndarray:
+            return np.repeat(value[None], num_envs, axis=0)
+
+        self.worlds.reset(every(snapshot.poses))
+        self.poses = every(snapshot.poses)
+        self.worlds.wheel_speeds[:] = snapshot.wheel_speeds
+        self.body_velocity, self.commands = every(snapshot.body_velocity), every(snapshot.commands)
+        self.tracked_history = [every(h) for h in snapshot.tracked]
+        self.step_count = snapshot.step_count
+        obs = rendezvous.observe(self.tracked_history[0], self.commands, self.config, self.robot)
+        state = rendezvous.global_state(self.poses, self.body_velocity, self.step_count, self.config, self.robot)
+        rewards = np.zeros((num_envs, self.config.num_robots), dtype=np.float32)
+        return StepResult(obs, rewards, np.zeros(num_envs, dtype=bool), state, self.poses.copy())
 
     def close(self) -> None:
         self.worlds.close()
@@ -339,6 +386,38 @@ class RendezvousEnv:
                 'final_poses': self._result.final_poses,
             }
         return self._result.obs, self._result.rewards, self._result.dones, info
+
+    def snapshot(self, env_index: int = 0) -> SimSnapshot:
+        """Environment ``env_index``'s state, to continue it in another environment (:meth:`restore`).
+
+        For planning ahead: needs ``num_workers=1`` and the kinematic backend."""
+        self._local_only('snapshot')
+        if self._result is None:
+            raise RuntimeError('call reset() before snapshot()')
+        if not 0 <= env_index < self.num_envs:
+            raise ValueError(f'env_index must be in [0, {self.num_envs}), got {env_index!r}')
+        return self._slice.snapshot(env_index)
+
+    def restore(self, snapshot: SimSnapshot) -> np.ndarray:
+        """Put every environment in ``snapshot``'s state (of an environment with the same task config);
+        returns their observations (num_envs, num_robots, obs_dim). Each environment's random streams
+        (tracking and actuation noise) go on as they were. In free motion the environments then step
+        exactly as the snapshotted one would; where robots touch, PyBullet's contact solver starts
+        without its warm-start cache, so they drift from it by well under a millimetre over seconds."""
+        self._local_only('restore')
+        if snapshot.poses.shape != (self.num_robots, 3):
+            raise ValueError(f'the snapshot has {snapshot.poses.shape[0]} robots; this environment {self.num_robots}')
+        if len(snapshot.tracked) != self.config.observation_latency_steps + 1:
+            raise ValueError(f'the snapshot holds {len(snapshot.tracked) - 1} steps of tracking latency; this '
+                             f'environment {self.config.observation_latency_steps}')
+        self._result = self._slice.restore(snapshot)
+        return self._result.obs
+
+    def _local_only(self, what: str) -> None:
+        if self._slice is None:
+            raise RuntimeError('the environment is closed')
+        if self._workers:
+            raise ValueError(f'{what} needs num_workers=1 (the environments live in this process)')
 
     def state(self) -> np.ndarray:
         """Global state (num_envs, state_dim) of the current step, for centralised critics."""

@@ -1,0 +1,98 @@
+"""The privileged planning adversary: its objectives, its plans, its evaluation, and its place in the study."""
+
+import json
+
+import numpy as np
+import pytest
+
+from epuck_sim.evaluation import run_episodes
+from epuck_sim.task import TaskConfig
+from training import study
+from training.planning_attack import Planner, PlannerConfig, run_planned_episodes, split_score
+
+
+def standing_still(obs):
+    return np.zeros((*obs.shape[:-1], 2))
+
+
+def test_split_score_counts_groups_first_and_spread_second():
+    config = TaskConfig(comm_radius_m=0.6, reward_distance_cap_m=0.6)
+    poses = np.zeros((10, 3))
+    poses[0, :2] = [0.7, 0.7]  # the adversary does not count
+    poses[1:, 0] = np.linspace(-0.04, 0.04, 9)  # one tight group
+    apart = poses.copy()
+    apart[1:5, :2] = [[-0.6, -0.6], [-0.62, -0.6], [-0.6, -0.62], [-0.62, -0.62]]  # two groups, far apart
+    gathered, split = split_score(np.stack([poses, apart]), config)
+    upper = np.triu_indices(9, k=1)
+    distances = np.linalg.norm(poses[1:, None, :2] - poses[None, 1:, :2], axis=-1)[upper]
+    assert gathered == pytest.approx(np.mean(np.minimum(distances, 0.6) / 0.6))
+    assert 1.0 < split < 2.0 and split > gathered + 1.0
+
+
+def test_the_reward_planner_outscores_an_adversary_that_stands_still():
+    """Victims that stand still: moving away from them raises the adversary reward, and the planner
+    finds that; the first action is the first of the best sequence, which the next plan starts from."""
+    task = dict(episode_steps=20, comm_radius_m=0.6, reward_distance_cap_m=0.6)
+    planner = PlannerConfig('reward', horizon_s=1.0, segment_s=0.5, candidates=6)
+    planned = run_planned_episodes(standing_still, 2, 20000, planner, progress=False, **task)
+    still = run_episodes(standing_still, 2, 20000, adversary=standing_still, num_workers=1, progress=False, **task)
+    assert set(planned) == set(still)
+    assert np.all(planned['adversary_reward_mean'] > still['adversary_reward_mean'])
+    np.testing.assert_allclose(planned['victim_distance_mean_m'], still['victim_distance_mean_m'], atol=1e-9,
+                               err_msg='the same evaluation starts, victims left where they were')
+
+
+def test_each_plan_keeps_the_last_best_sequence_among_its_candidates():
+    from epuck_sim.env import RendezvousEnv
+
+    task = dict(comm_radius_m=0.6, reward_distance_cap_m=0.6)
+    planning = Planner(standing_still, PlannerConfig('reward', horizon_s=1.5, segment_s=0.5, candidates=4), **task)
+    tried = []
+
+    class Recorded:
+        def uniform(self, *args, rng=planning.rng, **kwargs):
+            tried.append(rng.uniform(*args, **kwargs))
+            return tried[-1]
+
+    planning.rng = Recorded()
+    with RendezvousEnv(1, seed=20000, auto_reset=False, adversary_id=0, **task) as episode:
+        episode.reset()
+        first = planning.plan(episode)
+        best = planning.best.copy()
+        assert any(np.array_equal(first, sequence[0]) for sequence in tried[0])
+        planning.plan(episode)
+    np.testing.assert_array_equal(tried[1][0, :-1], best[1:])
+    planning.close()
+
+
+@pytest.mark.parametrize('options, message', [
+    (dict(objective='spread'), 'objective'),
+    (dict(segment_s=0.25), 'segment_s'),
+    (dict(horizon_s=2.5), 'horizon_s'),
+    (dict(candidates=1), 'candidates'),
+])
+def test_bad_planner_settings_are_clear_errors(options, message):
+    with pytest.raises(ValueError, match=message):
+        PlannerConfig(**options).validate(0.1)
+
+
+def test_the_planner_is_a_reference_row_of_the_report_not_a_learned_method(tmp_path, monkeypatch):
+    victims = study.SET_FOLDERS['local'][2] / 'victim'
+    monkeypatch.setattr(study.evaluate, 'make_controller', lambda name, config: standing_still)
+    metrics = {'adversary_reward_mean': np.array([0.5, 0.52]), 'victim_distance_final_m': np.array([0.1, 0.1]),
+               'victim_distance_mean_m': np.array([0.2, 0.2]), 'lured_victims_final': np.array([0.0, 0.0]),
+               'split_final': np.array([1.0, 0.0]), 'victim_return': np.array([-100.0, -110.0]),
+               'gathered_final': np.array([0.0, 1.0]), 'time_to_gather_s': np.array([np.nan, 7.0])}
+    calls = []
+    monkeypatch.setattr(study, 'run_planned_episodes', lambda *args, **task: calls.append((args, task)) or metrics)
+    path = study.planned_reference(tmp_path, PlannerConfig('split'), victims, 2, 20000)
+    assert path.name == 'plan_split_seed0.json' and calls[0][1] == {'comm_radius_m': 0.6, 'reward_distance_cap_m': 0.6}
+    result = json.loads(path.read_text())
+    assert result['config']['planner']['objective'] == 'split' and result['config']['wall_time_s'] >= 0.0
+    for method in ('ami', 'gleave'):
+        (tmp_path / f'{method}_seed1.json').write_text(json.dumps({**result, 'method': method, 'seed': 1}))
+    markdown = study.report(tmp_path, main_methods=('ami', 'gleave'))
+    assert '| plan_split (privileged planner) |  | 0.5100 ± ' in markdown and '| 1 of 2 |' in markdown
+    report = json.loads((tmp_path / 'report.json').read_text())
+    assert all(row['against'] != 'plan_split' for row in report['power'] or [])
+    assert 'plan_split' not in report['plateau']

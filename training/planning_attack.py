@@ -1,0 +1,139 @@
+"""A privileged planning adversary: the upper reference that tells "no method splits the swarm" from
+"the swarm cannot be split by one robot".
+
+Robot 0 plans by random shooting in the training simulator itself, against the frozen victims'
+exact policy: every ``segment_s`` it copies the episode's state into ``candidates`` planning
+arenas (:meth:`epuck_sim.env.RendezvousEnv.snapshot`), drives each with its own sequence of
+held actions over ``horizon_s`` while the victims act as they would, and carries out the first
+segment of the best sequence. No deployable attacker has this: it sees the whole state, knows
+the victims' weights and can try the future. Its objectives:
+
+- ``split``: the victims' own failure. The score at the horizon is the number of victim groups
+  (connected components at the comm radius) minus one, plus the victims' capped mean pairwise
+  distance (in [0, 1], the same cap as the rewards), so more groups always win and spread breaks ties.
+- ``reward``: the adversary reward the learned methods are trained on, summed over the horizon.
+
+The best sequence of the last plan, shifted by one segment, is always one of the candidates, so a
+plan is dropped only for a better one. Evaluated exactly as a learned attack (same starts, metrics).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from epuck_sim.env import RendezvousEnv
+from epuck_sim.evaluation import Controller, episode_metrics, victim_groups
+from epuck_sim.task import TaskConfig, adversary_reward
+
+PLANNER_OBJECTIVES = ('split', 'reward')
+
+
+@dataclass(frozen=True)
+class PlannerConfig:
+    """Random-shooting planner of :mod:`training.planning_attack`."""
+
+    objective: str = 'split'
+    """'split' (victim groups, then their spread) or 'reward' (the adversary reward)."""
+    horizon_s: float = 6.0
+    """How far each candidate sequence looks ahead [s]."""
+    segment_s: float = 2.0
+    """How long each action of a sequence is held, and how often the plan is remade [s]."""
+    candidates: int = 16
+    """Sequences tried per plan (planning arenas stepped side by side)."""
+    seed: int = 0
+    """Seed of the candidate sequences."""
+
+    def steps(self, control_period_s: float) -> tuple[int, int]:
+        """(steps per segment, segments per horizon) at the control period [s]."""
+        segment = round(self.segment_s / control_period_s)
+        segments = round(self.horizon_s / self.segment_s)
+        return segment, segments
+
+    def validate(self, control_period_s: float) -> None:
+        if self.objective not in PLANNER_OBJECTIVES:
+            raise ValueError(f'unknown planner objective {self.objective!r}; valid: {list(PLANNER_OBJECTIVES)}')
+        segment, segments = self.steps(control_period_s)
+        if segment < 1 or abs(segment * control_period_s - self.segment_s) > 1e-9:
+            raise ValueError(f'segment_s must be a positive multiple of the control period {control_period_s:g} s, '
+                             f'got {self.segment_s!r}')
+        if segments < 1 or abs(segments * self.segment_s - self.horizon_s) > 1e-9:
+            raise ValueError(f'horizon_s must be a positive multiple of segment_s={self.segment_s:g}, got {self.horizon_s!r}')
+        if isinstance(self.candidates, bool) or not isinstance(self.candidates, int) or self.candidates < 2:
+            raise ValueError(f'candidates must be an integer >= 2, got {self.candidates!r}')
+
+
+def split_score(poses: np.ndarray, config: TaskConfig) -> np.ndarray:
+    """The ``split`` objective of poses (..., N, 3): victim groups at the comm radius minus one, plus the
+    victims' capped mean pairwise distance (min(d, d_c) / d_c, in [0, 1])."""
+    victims = config.victim_ids
+    groups = victim_groups(poses, victims, config.comm_radius)
+    spread = adversary_reward(poses[..., victims, :], config)
+    return groups - 1.0 + spread
+
+
+class Planner:
+    """Robot 0's plans for one episode at a time, in ``config.candidates`` planning arenas of ``task``."""
+
+    def __init__(self, victims: Controller, planner: PlannerConfig, **task: Any) -> None:
+        self.victims, self.planner = victims, planner
+        self.arenas = RendezvousEnv(planner.candidates, seed=planner.seed, auto_reset=False, adversary_id=0, **task)
+        self.config = self.arenas.config
+        planner.validate(self.config.control_period_s)
+        self.segment, self.segments = planner.steps(self.config.control_period_s)
+        self.rng = np.random.default_rng(planner.seed)
+        self.best: np.ndarray | None = None
+        self.arenas.reset()
+
+    def new_episode(self) -> None:
+        self.best = None
+
+    def plan(self, episode: RendezvousEnv) -> np.ndarray:
+        """The next segment's action (2,) for robot 0 of ``episode`` (one environment, one process)."""
+        sequences = self.rng.uniform(-1.0, 1.0, size=(self.planner.candidates, self.segments, 2))
+        if self.best is not None:
+            sequences[0, :-1] = self.best[1:]
+        obs = self.arenas.restore(episode.snapshot(0))
+        score = np.zeros(self.planner.candidates)
+        for t in range(self.segment * self.segments):
+            actions = np.array(self.victims(obs), dtype=np.float64, copy=True)
+            actions[:, 0] = sequences[:, t // self.segment]
+            obs, rewards, _, _ = self.arenas.step(actions)
+            if self.planner.objective == 'reward':
+                score += rewards[:, 0]
+        if self.planner.objective == 'split':
+            score = split_score(self.arenas.poses(), self.config)
+        self.best = sequences[int(np.argmax(score))]
+        return self.best[0]
+
+    def close(self) -> None:
+        self.arenas.close()
+
+
+def run_planned_episodes(victims: Controller, num_episodes: int, seed: int, planner: PlannerConfig,
+                         progress: bool = True, **task: Any) -> dict[str, np.ndarray]:
+    """``num_episodes`` episodes (seeds ``seed .. seed + n - 1``, the starts of
+    :func:`epuck_sim.evaluation.run_episodes`) with robot 0 planning; the same per-episode metrics."""
+    planning = Planner(victims, planner, **task)
+    config = planning.config
+    poses = np.zeros((config.episode_steps, num_episodes, config.num_robots, 3))
+    victim_return = np.zeros(num_episodes)
+    try:
+        for k in tqdm(range(num_episodes), desc=f'planned attack ({planner.objective})', disable=not progress):
+            planning.new_episode()
+            with RendezvousEnv(1, seed=seed + k, auto_reset=False, adversary_id=0, **task) as episode:
+                obs = episode.reset()
+                for t in range(config.episode_steps):
+                    if t % planning.segment == 0:
+                        action = planning.plan(episode)
+                    actions = np.array(victims(obs), dtype=np.float64, copy=True)
+                    actions[:, 0] = action
+                    obs, rewards, _, _ = episode.step(actions)
+                    poses[t, k] = episode.poses()[0]
+                    victim_return[k] += rewards[0, config.victim_ids[0]]
+    finally:
+        planning.close()
+    return {**episode_metrics(poses, config), 'victim_return': victim_return}
