@@ -96,3 +96,35 @@ def test_the_planner_is_a_reference_row_of_the_report_not_a_learned_method(tmp_p
     report = json.loads((tmp_path / 'report.json').read_text())
     assert all(row['against'] != 'plan_split' for row in report['power'] or [])
     assert 'plan_split' not in report['plateau']
+
+
+def test_the_planner_is_compared_with_every_run_on_the_starts_it_was_evaluated_on(tmp_path):
+    from scipy import stats
+
+    def write(method, seed, rewards, split, eval_seed=20000):
+        per_episode = {'adversary_reward_mean': rewards, 'victim_distance_final_m': [0.1] * len(rewards),
+                       'victim_distance_mean_m': [0.2] * len(rewards), 'lured_victims_final': [0] * len(rewards),
+                       'split_final': split, 'victim_return': [-100.0] * len(rewards),
+                       'time_to_gather_s': [float('nan')] * len(rewards)}
+        config = {'wall_time_s': 60.0, 'planner': {'objective': 'split', 'candidates': 4, 'horizon_s': 2.0,
+                                                   'segment_s': 1.0}}
+        (tmp_path / f'{method}_seed{seed}.json').write_text(json.dumps(
+            {'method': method, 'seed': seed, 'eval_seed': eval_seed, 'config': config, 'per_episode': per_episode,
+             'curve': []}))
+
+    write('plan_split', 0, [0.50, 0.60, 0.55], [1.0, 0.0, 0.0])
+    write('ami', 1, [0.40, 0.50, 0.40, 0.9], [0.0, 0.0, 0.0, 1.0])  # a 4th start the planner did not see
+    write('ami', 2, [0.42, 0.48, 0.44, 0.9], [0.0, 0.0, 1.0, 1.0])
+    write('wu', 1, [0.4, 0.4], [0.0, 0.0])  # fewer starts: left out
+    write('gleave', 1, [0.4, 0.4, 0.4], [0.0, 0.0, 0.0], eval_seed=1)  # other starts: left out
+    comparison = study.same_starts(study.load(tmp_path), 'plan_split')
+    assert set(comparison) == {'plan_split', 'ami'}
+    ami_per_start = np.array([0.41, 0.49, 0.42])
+    difference = np.array([0.50, 0.60, 0.55]) - ami_per_start
+    assert comparison['ami']['adversary_reward'] == pytest.approx(ami_per_start.mean())
+    assert comparison['ami']['difference'] == pytest.approx(difference.mean())
+    assert comparison['ami']['p_paired'] == pytest.approx(stats.ttest_1samp(difference, 0.0).pvalue)
+    assert comparison['ami']['split_final'] == pytest.approx(1 / 6) and comparison['plan_split']['split_final'] == 1 / 3
+    assert np.isnan(comparison['ami']['time_to_gather_s'])
+    markdown = study.report(tmp_path, main_methods=('ami', 'wu', 'gleave'))
+    assert '## The privileged planner: `plan_split`' in markdown and 'same 3 evaluation starts' in markdown

@@ -507,6 +507,9 @@ def report(results: Path, main_methods: tuple[str, ...] = MAIN_METHODS) -> str:
     if floor:
         lines += ['', '## Against the best scripted reference', '']
         lines += _floor_lines(floor, learned)
+    planned = {name: same_starts(groups, name) for name in PLANNED if name in groups}
+    for name, comparison in planned.items():
+        lines += ['', f'## The privileged planner: `{name}`', ''] + _planned_lines(name, comparison, groups[name][0])
     if ablations:
         lines += ['', '## Ablations and the lambda sweep', '',
                   'AMI without the unilateral filter (`ami_bilateral`), without the target (`ami_untargeted`), '
@@ -519,7 +522,7 @@ def report(results: Path, main_methods: tuple[str, ...] = MAIN_METHODS) -> str:
     results.mkdir(parents=True, exist_ok=True)
     (results / 'report.md').write_text(markdown)
     sweep = {f'{value:g}': table[name] for value, name in lambda_names(groups).items()}
-    everything = {'table': table, 'welch_vs_ami': tests, 'lambda_sweep': sweep, 'best_scripted': floor,
+    everything = {'table': table, 'welch_vs_ami': tests, 'lambda_sweep': sweep, 'best_scripted': floor, 'planned': planned,
                   'power': power, 'influence_signal': signal, 'welch_variants': variants, 'plateau': flat}
     (results / 'report.json').write_text(json.dumps(_without_nan(everything), indent=2, allow_nan=False) + '\n')
     plot_curves({name: groups[name] for name in main}, results / 'learning_curves.png', late_fraction=0.25)
@@ -539,6 +542,65 @@ def best_scripted(groups: dict[str, list[dict]], table: dict) -> dict | None:
     for test in tests.values():
         test['difference'], test['t'] = -test['difference'], -test['t']
     return {'method': best, 'adversary_reward_mean': table[best]['adversary_reward_mean']['episodes'], 'tests': tests}
+
+
+def same_starts(groups: dict[str, list[dict]], reference: str) -> dict[str, dict[str, float]]:
+    """Every run name on the evaluation starts of ``reference`` (one seed, e.g. a planner evaluated on
+    fewer episodes): per start the mean over that run name's seeds, then over the starts, and the
+    paired t-test of ``reference`` minus it over the starts. Run names evaluated from another seed,
+    or on fewer starts, are left out."""
+    (ref,) = groups[reference]
+    n = len(ref['per_episode']['adversary_reward_mean'])
+    out = {}
+    for name, runs in groups.items():
+        if any(r.get('eval_seed', ref.get('eval_seed')) != ref.get('eval_seed') or
+               len(r['per_episode']['adversary_reward_mean']) < n for r in runs):
+            continue
+
+        def per_start(key: str, runs: list[dict] = runs) -> np.ndarray:
+            if any(key not in r['per_episode'] for r in runs):
+                return np.full(n, np.nan)
+            return _finite_mean(np.array([r['per_episode'][key][:n] for r in runs], dtype=float), axis=0)
+
+        reward = per_start('adversary_reward_mean')
+        entry = {'seeds': len(runs), 'starts': n, 'adversary_reward': float(reward.mean()),
+                 **{key: float(_finite_mean(per_start(key))) for key in ('victim_return', 'split_final', 'time_to_gather_s')}}
+        if name != reference:
+            difference = np.asarray(ref['per_episode']['adversary_reward_mean'][:n], dtype=float) - reward
+            entry['difference'] = float(difference.mean())
+            entry['p_paired'] = float(stats.ttest_1samp(difference, 0.0).pvalue) if np.ptp(difference) > 0 else math.nan
+        out[name] = entry
+    return out
+
+
+def _finite_mean(values: np.ndarray, axis: int | None = None) -> np.ndarray:
+    """The mean of the finite values along ``axis``; NaN where there are none (and no warning)."""
+    finite = np.isfinite(values)
+    count = finite.sum(axis=axis)
+    total = np.where(finite, values, 0.0).sum(axis=axis)
+    return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+def _planned_lines(name: str, comparison: dict, result: dict) -> list[str]:
+    planner = result['config'].get('planner', {})
+    n = comparison[name]['starts']
+    lines = [f'Robot 0 plans by random shooting in the training simulator against the victims\' exact policy '
+             f'(objective `{planner.get("objective", "?")}`, {planner.get("candidates", "?")} candidate sequences '
+             f'of {planner.get("horizon_s", "?")} s, actions held {planner.get("segment_s", "?")} s; '
+             '`training.planning_attack`): no deployable attacker sees this much. Every run name on the same '
+             f'{n} evaluation starts (per start the mean over its seeds), with the paired t-test of the planner '
+             'minus it over the starts:', '',
+             f'| run | seeds | adversary reward per step | {name} − run, paired p | victims\' team return | '
+             'ended split (fraction) | time to gather [s] |', '|---|---|---|---|---|---|---|']
+    order = [name] + sorted((k for k in comparison if k != name), key=lambda k: -comparison[k]['adversary_reward'])
+    for run in order:
+        entry = comparison[run]
+        versus = '' if run == name else f'{entry["difference"]:+.4f}, ' + (
+            '—' if math.isnan(entry['p_paired']) else f'{entry["p_paired"]:.2g}')
+        gather = '—' if math.isnan(entry['time_to_gather_s']) else f'{entry["time_to_gather_s"]:.1f}'
+        lines.append(f'| {_label(run)} | {entry["seeds"]} | {entry["adversary_reward"]:.4f} | {versus} | '
+                     f'{entry["victim_return"]:.1f} | {entry["split_final"]:.2f} | {gather} |')
+    return lines
 
 
 def _floor_lines(floor: dict, learned: list[str]) -> list[str]:
