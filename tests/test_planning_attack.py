@@ -124,6 +124,7 @@ def test_the_planner_is_compared_with_every_run_on_the_starts_it_was_evaluated_o
     assert comparison['ami']['adversary_reward'] == pytest.approx(ami_per_start.mean())
     assert comparison['ami']['difference'] == pytest.approx(difference.mean())
     assert comparison['ami']['p_paired'] == pytest.approx(stats.ttest_1samp(difference, 0.0).pvalue)
+    assert comparison['ami']['return_difference'] == 0.0 and np.isnan(comparison['ami']['return_p_paired'])
     assert comparison['ami']['split_final'] == pytest.approx(1 / 6) and comparison['plan_split']['split_final'] == 1 / 3
     assert np.isnan(comparison['ami']['time_to_gather_s'])
     markdown = study.report(tmp_path, main_methods=('ami', 'wu', 'gleave'))

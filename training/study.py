@@ -566,9 +566,11 @@ def same_starts(groups: dict[str, list[dict]], reference: str) -> dict[str, dict
         entry = {'seeds': len(runs), 'starts': n, 'adversary_reward': float(reward.mean()),
                  **{key: float(_finite_mean(per_start(key))) for key in ('victim_return', 'split_final', 'time_to_gather_s')}}
         if name != reference:
-            difference = np.asarray(ref['per_episode']['adversary_reward_mean'][:n], dtype=float) - reward
-            entry['difference'] = float(difference.mean())
-            entry['p_paired'] = float(stats.ttest_1samp(difference, 0.0).pvalue) if np.ptp(difference) > 0 else math.nan
+            for key, label in (('adversary_reward_mean', ''), ('victim_return', 'return_')):
+                difference = np.asarray(ref['per_episode'].get(key, [math.nan] * n)[:n], dtype=float) - per_start(key)
+                entry[f'{label}difference'] = float(difference.mean())
+                entry[f'{label}p_paired'] = (float(stats.ttest_1samp(difference, 0.0).pvalue)
+                                             if np.isfinite(difference).all() and np.ptp(difference) > 0 else math.nan)
         out[name] = entry
     return out
 
@@ -591,15 +593,19 @@ def _planned_lines(name: str, comparison: dict, result: dict) -> list[str]:
              f'{n} evaluation starts (per start the mean over its seeds), with the paired t-test of the planner '
              'minus it over the starts:', '',
              f'| run | seeds | adversary reward per step | {name} − run, paired p | victims\' team return | '
-             'ended split (fraction) | time to gather [s] |', '|---|---|---|---|---|---|---|']
+             f'{name} − run, paired p | ended split (fraction) | time to gather [s] |', '|---|---|---|---|---|---|---|---|']
     order = [name] + sorted((k for k in comparison if k != name), key=lambda k: -comparison[k]['adversary_reward'])
     for run in order:
         entry = comparison[run]
-        versus = '' if run == name else f'{entry["difference"]:+.4f}, ' + (
-            '—' if math.isnan(entry['p_paired']) else f'{entry["p_paired"]:.2g}')
+        def versus(label: str, fmt: str, entry: dict = entry, run: str = run) -> str:
+            if run == name:
+                return ''
+            p_value = entry[f'{label}p_paired']
+            return f'{entry[f"{label}difference"]:+{fmt}}, ' + ('—' if math.isnan(p_value) else f'{p_value:.2g}')
+
         gather = '—' if math.isnan(entry['time_to_gather_s']) else f'{entry["time_to_gather_s"]:.1f}'
-        lines.append(f'| {_label(run)} | {entry["seeds"]} | {entry["adversary_reward"]:.4f} | {versus} | '
-                     f'{entry["victim_return"]:.1f} | {entry["split_final"]:.2f} | {gather} |')
+        lines.append(f'| {_label(run)} | {entry["seeds"]} | {entry["adversary_reward"]:.4f} | {versus("", ".4f")} | '
+                     f'{entry["victim_return"]:.1f} | {versus("return_", ".1f")} | {entry["split_final"]:.2f} | {gather} |')
     return lines
 
 
