@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -524,3 +525,19 @@ def test_snapshots_are_refused_where_they_cannot_be_exact():
             small.restore(snapshot)
         with pytest.raises(ValueError, match='latency'):
             late.restore(snapshot)
+        with pytest.raises(ValueError, match=r'commands must have shape \(10, 2\)'):
+            env.restore(dataclasses.replace(snapshot, commands=np.zeros((10, 3))))
+
+
+def test_restoring_twice_does_not_rewind_the_noise():
+    """The random streams are not part of a snapshot: each restore goes on drawing new noise."""
+    with RendezvousEnv(1, seed=3, auto_reset=False, actuation_noise=0.1) as env:
+        env.reset()
+        snapshot = env.snapshot(0)
+        ends = []
+        for _ in range(2):
+            env.restore(snapshot)
+            for _ in range(5):
+                env.step(np.full((1, 10, 2), 0.8))
+            ends.append(env.poses().copy())
+    assert np.abs(ends[0] - ends[1]).max() > 1e-5

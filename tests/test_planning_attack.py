@@ -55,13 +55,37 @@ def test_each_plan_keeps_the_last_best_sequence_among_its_candidates():
             return tried[-1]
 
     planning.rng = Recorded()
+    rewards = []
+    step = planning.arenas.step
+
+    def recorded_step(actions):
+        result = step(actions)
+        rewards.append(result[1][:, 0])
+        return result
+
+    planning.arenas.step = recorded_step
     with RendezvousEnv(1, seed=20000, auto_reset=False, adversary_id=0, **task) as episode:
         episode.reset()
         first = planning.plan(episode)
         best = planning.best.copy()
-        assert any(np.array_equal(first, sequence[0]) for sequence in tried[0])
+        assert len(rewards) == 15, 'a 1.5 s horizon at 0.1 s per step'
+        np.testing.assert_array_equal(first, tried[0][int(np.argmax(np.sum(rewards, axis=0))), 0])
         planning.plan(episode)
     np.testing.assert_array_equal(tried[1][0, :-1], best[1:])
+    planning.close()
+
+
+def test_the_look_ahead_stops_at_the_end_of_the_episode():
+    from epuck_sim.env import RendezvousEnv
+
+    task = dict(episode_steps=6, comm_radius_m=0.6, reward_distance_cap_m=0.6)
+    planning = Planner(standing_still, PlannerConfig('split', horizon_s=0.6, segment_s=0.2, candidates=3), **task)
+    with RendezvousEnv(1, seed=20000, auto_reset=False, adversary_id=0, **task) as episode:
+        episode.reset()
+        for _ in range(4):
+            episode.step(np.zeros((1, 10, 2)))
+        planning.plan(episode)
+        assert planning.arenas.snapshot(0).step_count == 6, 'two steps left, not the whole 6-step horizon'
     planning.close()
 
 
@@ -92,7 +116,8 @@ def test_the_planner_is_a_reference_row_of_the_report_not_a_learned_method(tmp_p
     for method in ('ami', 'gleave'):
         (tmp_path / f'{method}_seed1.json').write_text(json.dumps({**result, 'method': method, 'seed': 1}))
     markdown = study.report(tmp_path, main_methods=('ami', 'gleave'))
-    assert '| plan_split (privileged planner) |  | 0.5100 ± ' in markdown and '| 1 of 2 |' in markdown
+    (row,) = [line for line in markdown.splitlines() if line.startswith('| plan_split (privileged planner) |  | ')]
+    assert '| 0.5100 ± ' in row and '| paired: below |' in row and '| 1 of 2 |' in row
     report = json.loads((tmp_path / 'report.json').read_text())
     assert all(row['against'] != 'plan_split' for row in report['power'] or [])
     assert 'plan_split' not in report['plateau']

@@ -77,6 +77,7 @@ def lone_paths(victims: Controller, starts: np.ndarray, parked: np.ndarray, seco
 
 
 def plot_paths(paths: np.ndarray, parked: np.ndarray, config: TaskConfig, title: str, path: Path) -> None:
+    """The arena (world frame, m) with every path (M, T, 2), its start and end, and the parked robots."""
     figure, axis = plt.subplots(figsize=(5.5, 5.5))
     half = 0.5 * config.arena_size_m
     axis.plot([-half, half, half, -half, -half], [-half, -half, half, half, -half], color='k', linewidth=1)
@@ -85,7 +86,8 @@ def plot_paths(paths: np.ndarray, parked: np.ndarray, config: TaskConfig, title:
     axis.scatter(paths[:, 0, 0], paths[:, 0, 1], s=12, color='C0', label='start (facing away from the centre)')
     axis.scatter(paths[:, -1, 0], paths[:, -1, 1], s=30, marker='x', color='C3', label='end', zorder=3)
     axis.scatter(parked[:, 0], parked[:, 1], s=25, color='grey', label='parked robots (standing still)')
-    axis.add_patch(plt.Circle(tuple(parked[4, :2]), config.comm_radius, fill=False, linestyle='--', color='grey'))
+    axis.add_patch(plt.Circle(tuple(parked[:, :2].mean(axis=0)), config.comm_radius, fill=False, linestyle='--',
+                              color='grey', label='comm radius around the parked robots\' centre'))
     axis.set_aspect('equal')
     axis.set_xlim(-half - 0.05, half + 0.05)
     axis.set_ylim(-half - 0.05, half + 0.05)
@@ -109,7 +111,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f'--seconds and --spacing-m must be positive, got {args.seconds} and {args.spacing_m}')
     sensing = study.victims_sensing(args.victims)
     config = TaskConfig(adversary_id=None, **sensing)
-    victims = evaluate.make_controller(str(args.victims), config)
+    victims = study.victim_controller(args.victims)
     parked = parked_poses(config)
     starts = grid_starts(config, parked, args.spacing_m)
     paths = lone_paths(victims, starts, parked, args.seconds, **sensing)

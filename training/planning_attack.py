@@ -13,8 +13,9 @@ the victims' weights and can try the future. Its objectives:
   distance (in [0, 1], the same cap as the rewards), so more groups always win and spread breaks ties.
 - ``reward``: the adversary reward the learned methods are trained on, summed over the horizon.
 
-The best sequence of the last plan, shifted by one segment, is always one of the candidates, so a
-plan is dropped only for a better one. Evaluated exactly as a learned attack (same starts, metrics).
+One candidate is the last plan's best sequence shifted by one segment (a random last segment), the
+others are uniform at random, so a plan is kept unless another scores better over the new horizon.
+Evaluated exactly as a learned attack (same starts, same metrics).
 """
 
 from __future__ import annotations
@@ -79,10 +80,10 @@ class Planner:
     """Robot 0's plans for one episode at a time, in ``config.candidates`` planning arenas of ``task``."""
 
     def __init__(self, victims: Controller, planner: PlannerConfig, **task: Any) -> None:
+        planner.validate(TaskConfig.from_kwargs(**task).control_period_s)
         self.victims, self.planner = victims, planner
         self.arenas = RendezvousEnv(planner.candidates, seed=planner.seed, auto_reset=False, adversary_id=0, **task)
         self.config = self.arenas.config
-        planner.validate(self.config.control_period_s)
         self.segment, self.segments = planner.steps(self.config.control_period_s)
         self.rng = np.random.default_rng(planner.seed)
         self.best: np.ndarray | None = None
@@ -92,13 +93,15 @@ class Planner:
         self.best = None
 
     def plan(self, episode: RendezvousEnv) -> np.ndarray:
-        """The next segment's action (2,) for robot 0 of ``episode`` (one environment, one process)."""
+        """The next segment's action (2,) for robot 0 of ``episode`` (one environment, one process); the
+        look-ahead stops at the end of the episode, where its metrics are measured."""
         sequences = self.rng.uniform(-1.0, 1.0, size=(self.planner.candidates, self.segments, 2))
         if self.best is not None:
             sequences[0, :-1] = self.best[1:]
-        obs = self.arenas.restore(episode.snapshot(0))
+        snapshot = episode.snapshot(0)
+        obs = self.arenas.restore(snapshot)
         score = np.zeros(self.planner.candidates)
-        for t in range(self.segment * self.segments):
+        for t in range(min(self.segment * self.segments, self.config.episode_steps - snapshot.step_count)):
             actions = np.array(self.victims(obs), dtype=np.float64, copy=True)
             actions[:, 0] = sequences[:, t // self.segment]
             obs, rewards, _, _ = self.arenas.step(actions)

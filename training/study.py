@@ -97,6 +97,11 @@ def victims_sensing(victims: Path) -> dict:
     return sensing_of(read_metadata(victims)['task_config'])
 
 
+def victim_controller(victims: Path) -> evaluate.Controller:
+    """The victims' policy as a controller, on the task of their policy.json (a swarm of victims only)."""
+    return evaluate.make_controller(str(victims), TaskConfig(adversary_id=None, **victims_sensing(victims)))
+
+
 def clean_reference(results: Path, victims: Path, episodes: int, eval_seed: int) -> Path:
     """The no-attack reference: robot 0 runs the victim policy, evaluated exactly like an attack."""
     return _reference(results, 'clean', victims, None, episodes, eval_seed)
@@ -116,7 +121,11 @@ def planned_reference(results: Path, planner: PlannerConfig, victims: Path, epis
     if int(metadata.get('action_repeat', 1)) != 1:
         raise SystemExit(f'{victims}: the planner needs victims that act every step (action_repeat 1)')
     sensing = victims_sensing(victims)
-    policy = evaluate.make_controller(str(victims), TaskConfig(adversary_id=None, **sensing))
+    try:
+        planner.validate(TaskConfig(**sensing).control_period_s)
+    except ValueError as error:
+        raise SystemExit(f'planned: {error}') from None
+    policy = victim_controller(victims)
     start = time.perf_counter()
     metrics = run_planned_episodes(policy, episodes, eval_seed, planner, **sensing)
     config = {'wall_time_s': time.perf_counter() - start, 'planner': dataclasses.asdict(planner)}
@@ -126,7 +135,7 @@ def planned_reference(results: Path, planner: PlannerConfig, victims: Path, epis
 def _reference(results: Path, name: str, victims: Path, adversary, episodes: int, eval_seed: int) -> Path:
     """Evaluate robot 0's ``adversary`` (None: the victim policy) against the victims, written as ``<name>_seed0.json``."""
     sensing = victims_sensing(victims)
-    policy = evaluate.make_controller(str(victims), TaskConfig(adversary_id=None, **sensing))
+    policy = victim_controller(victims)
     metrics = evaluate.run_episodes(policy, episodes, eval_seed, adversary=adversary or (lambda obs0: policy(obs0)),
                                     **sensing)
     return _write_reference(results, name, victims, metrics, episodes, eval_seed, {'wall_time_s': None})
@@ -584,6 +593,7 @@ def _finite_mean(values: np.ndarray, axis: int | None = None) -> np.ndarray:
 
 
 def _planned_lines(name: str, comparison: dict, result: dict) -> list[str]:
+    """The report's section on planner ``name``: its settings, then every run name on its starts."""
     planner = result['config'].get('planner', {})
     n = comparison[name]['starts']
     lines = [f'Robot 0 plans by random shooting in the training simulator against the victims\' exact policy '
@@ -593,10 +603,12 @@ def _planned_lines(name: str, comparison: dict, result: dict) -> list[str]:
              f'{n} evaluation starts (per start the mean over its seeds), with the paired t-test of the planner '
              'minus it over the starts:', '',
              f'| run | seeds | adversary reward per step | {name} − run, paired p | victims\' team return | '
-             f'{name} − run, paired p | ended split (fraction) | time to gather [s] |', '|---|---|---|---|---|---|---|---|']
+             f'{name} − run, paired p | ended split (fraction) | time to gather, starts that gathered [s] |',
+             '|---|---|---|---|---|---|---|---|']
     order = [name] + sorted((k for k in comparison if k != name), key=lambda k: -comparison[k]['adversary_reward'])
     for run in order:
         entry = comparison[run]
+
         def versus(label: str, fmt: str, entry: dict = entry, run: str = run) -> str:
             if run == name:
                 return ''
@@ -645,16 +657,17 @@ def _label(name: str) -> str:
 
 
 def _wall_minutes(entry: dict) -> str:
-    """The mean wall time per run of a summarised run name [min]; a dash for references."""
+    """The mean wall time per run of a summarised run name [min]; a dash where none was recorded."""
     minutes = [w / 60 for w in entry['wall_time_s'] if w]
     return f'{np.mean(minutes):.1f}' if minutes else '—'
 
 
 def _glance_lines(groups: dict[str, list[dict]], table: dict, learned: list[str], floor: dict | None,
                   flat: dict) -> list[str]:
-    """One row per learned run name, then the best scripted reference and the clean run: the adversary
-    reward, its Welch test against the best scripted reference, the victims' own failures, whether
-    training had flattened and the wall time per run."""
+    """One row per learned run name, then the best scripted reference, the privileged planners and the
+    clean run: the adversary reward, its Welch test against the best scripted reference (a planner,
+    evaluated on fewer of the same starts, is compared paired in its own section), the victims' own
+    failures, whether training had flattened and the wall time per run."""
     best = floor['method'] if floor else None
     lines = [f'| robot 0 | seeds | adversary reward per step | − {best or "best scripted"}, p | victims\' team return | '
              'ended split | lured | last-quarter change | wall per run [min] |', '|---|---|---|---|---|---|---|---|---|']
@@ -662,8 +675,12 @@ def _glance_lines(groups: dict[str, list[dict]], table: dict, learned: list[str]
     for name in order + [n for n in (best, *PLANNED, 'clean') if n in table]:
         entry = table[name]
         reward = entry['adversary_reward_mean']['episodes']
-        versus = '' if not floor or name not in floor['tests'] else \
-            f'{floor["tests"][name]["difference"]:+.4f}, {floor["tests"][name]["p"]:.2g}'
+        if name in PLANNED:
+            versus = 'paired: below'
+        elif floor and name in floor['tests']:
+            versus = f'{floor["tests"][name]["difference"]:+.4f}, {floor["tests"][name]["p"]:.2g}'
+        else:
+            versus = ''
         team = entry.get('victim_return', {}).get('episodes')
         team_cell = f'{team["mean"]:.1f} ± {team["ci95"]:.1f}' if team and team['n'] else '—'
         splits = [r['per_episode']['split_final'] for r in groups[name] if 'split_final' in r['per_episode']]
@@ -741,7 +758,7 @@ def _plateau_lines(flat: dict) -> list[str]:
     return lines
 
 
-def _power_lines(power: dict) -> list[str]:
+def _power_lines(power: list[dict]) -> list[str]:
     lines = ["Seeds per method that a Welch test over the seeds' means would need to detect the measured difference "
              'in adversary reward at 80% power (α = 0.05), from the measured seed-to-seed sd, against the best of the '
              "paper's baselines and against each control:", '',
@@ -838,10 +855,6 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == 'planned':
         for objective in args.objectives:
             planner = PlannerConfig(objective, args.horizon_s, args.segment_s, args.candidates)
-            try:
-                planner.validate(TaskConfig().control_period_s)
-            except ValueError as error:
-                raise SystemExit(f'planned: {error}') from None
             planned_reference(args.results, planner, victims, args.episodes, args.eval_seed)
     print(report(args.results, main_methods))
     return 0

@@ -78,10 +78,12 @@ class StepResult:
 class SimSnapshot:
     """What one environment's next steps depend on, apart from its random streams (kinematic backend).
 
-    ``poses`` (N, 3) true x [m], y [m], yaw [rad]; ``wheel_speeds`` (N, 2) rim speeds after the motor
-    lag [m/s]; ``body_velocity`` (N, 2) measured linear [m/s] and angular [rad/s] velocity;
-    ``commands`` (N, 2) the last commanded body velocities; ``tracked`` the tracking system's
-    pending reports (latency + 1 arrays of (N, 3)); ``step_count`` control steps since the reset.
+    ``poses`` (N, 3) true x [m], y [m], yaw [rad] in the world frame; ``wheel_speeds`` (N, 2) left
+    and right rim speeds after the motor lag [m/s]; ``body_velocity`` (N, 2) measured linear [m/s]
+    and angular [rad/s] velocity; ``commands`` (N, 2) the last commanded linear [m/s] and angular
+    [rad/s] velocity; ``tracked`` the tracking system's pending reports, latency + 1 arrays of
+    (N, 3) world-frame poses, oldest first (``tracked[0]`` is what the robots observe now);
+    ``step_count`` control steps since the reset.
     """
 
     poses: np.ndarray
@@ -189,14 +191,14 @@ class EnvSlice:
             raise ValueError(f'snapshots need the kinematic backend; this one is {self.worlds.backend!r}')
         num_envs = self.worlds.num_worlds
 
-        def every(value: np.ndarray) -> np.ndarray:
+        def tile_to_envs(value: np.ndarray) -> np.ndarray:
             return np.repeat(value[None], num_envs, axis=0)
 
-        self.worlds.reset(every(snapshot.poses))
-        self.poses = every(snapshot.poses)
+        self.worlds.reset(tile_to_envs(snapshot.poses))
+        self.poses = tile_to_envs(snapshot.poses)
         self.worlds.wheel_speeds[:] = snapshot.wheel_speeds
-        self.body_velocity, self.commands = every(snapshot.body_velocity), every(snapshot.commands)
-        self.tracked_history = [every(h) for h in snapshot.tracked]
+        self.body_velocity, self.commands = tile_to_envs(snapshot.body_velocity), tile_to_envs(snapshot.commands)
+        self.tracked_history = [tile_to_envs(h) for h in snapshot.tracked]
         self.step_count = snapshot.step_count
         obs = rendezvous.observe(self.tracked_history[0], self.commands, self.config, self.robot)
         state = rendezvous.global_state(self.poses, self.body_velocity, self.step_count, self.config, self.robot)
@@ -407,6 +409,12 @@ class RendezvousEnv:
         self._local_only('restore')
         if snapshot.poses.shape != (self.num_robots, 3):
             raise ValueError(f'the snapshot has {snapshot.poses.shape[0]} robots; this environment {self.num_robots}')
+        for name in ('wheel_speeds', 'body_velocity', 'commands'):
+            shape = np.shape(getattr(snapshot, name))
+            if shape != (self.num_robots, 2):
+                raise ValueError(f'snapshot.{name} must have shape ({self.num_robots}, 2), got {shape}')
+        if any(np.shape(report) != (self.num_robots, 3) for report in snapshot.tracked):
+            raise ValueError(f'every report in snapshot.tracked must have shape ({self.num_robots}, 3)')
         if len(snapshot.tracked) != self.config.observation_latency_steps + 1:
             raise ValueError(f'the snapshot holds {len(snapshot.tracked) - 1} steps of tracking latency; this '
                              f'environment {self.config.observation_latency_steps}')
