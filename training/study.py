@@ -488,12 +488,13 @@ def report(results: Path, main_methods: tuple[str, ...] = MAIN_METHODS) -> str:
     lines += ['', '## Every run', ''] + _table(table, main)
     lines += ['', "Welch's t-test of AMI against each method (adversary reward per step), over evaluation episodes "
               "and over the seeds' means:", '']
-    lines += _welch_table(tests['adversary_reward_mean'], [n for n in main if n != 'ami'])
+    unpaired = [n for n in main if n not in PLANNED]  # a planner, on fewer starts, is compared paired in its section
+    lines += _welch_table(tests['adversary_reward_mean'], [n for n in unpaired if n != 'ami'])
     variants = {name: welch(groups, name, 'adversary_reward_mean') for name in main
                 if name.startswith('ami') and name != 'ami'}
     for name, variant_tests in variants.items():
         lines += ['', f"Welch's t-test of `{name}` against each method, the same way:", '']
-        lines += _welch_table(variant_tests, [n for n in main if n != name], reference=name)
+        lines += _welch_table(variant_tests, [n for n in unpaired if n != name], reference=name)
     lines += ['', "## The victims' own failures", '', 'What a user of the swarm cares about, per method: the victims\' '
               'team return (higher is better for the victims), the episodes that end with the victims split into two '
               'or more groups (connected components at the comm radius), ended gathered (every victim within '
