@@ -3,6 +3,7 @@ victims, the opponent model, every method through the real entry point, and bad 
 
 import json
 import math
+import os
 import subprocess
 import sys
 
@@ -356,7 +357,8 @@ def test_gma_takes_a_finished_gleave_run_instead_of_training_again(victim_folder
     def run(method, run_dir, *extra):
         cmd = [sys.executable, '-m', 'training.train_attack', '--method', method, '--victims', str(victim_folder),
                '--run-dir', str(run_dir), '--result-file', str(run_dir) + '.json', *SMOKE, *extra]
-        return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        wide = {**os.environ, 'COLUMNS': '1000'}  # the error box must not wrap the message at the temp path's length
+        return subprocess.run(cmd, capture_output=True, text=True, timeout=300, env=wide)
 
     assert run('gleave', tmp_path / 'gleave').returncode == 0
     assert run('gma', tmp_path / 'gma_trained').returncode == 0
