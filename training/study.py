@@ -572,12 +572,13 @@ def same_starts(groups: dict[str, list[dict]], reference: str) -> dict[str, dict
                 return np.full(n, np.nan)
             return _finite_mean(np.array([r['per_episode'][key][:n] for r in runs], dtype=float), axis=0)
 
-        reward = per_start('adversary_reward_mean')
-        entry = {'seeds': len(runs), 'starts': n, 'adversary_reward': float(reward.mean()),
-                 **{key: float(_finite_mean(per_start(key))) for key in ('victim_return', 'split_final', 'time_to_gather_s')}}
+        starts = {key: per_start(key) for key in ('adversary_reward_mean', 'victim_return', 'split_final',
+                                                  'time_to_gather_s')}
+        entry = {'seeds': len(runs), 'starts': n, 'adversary_reward': float(starts['adversary_reward_mean'].mean()),
+                 **{key: float(_finite_mean(starts[key])) for key in ('victim_return', 'split_final', 'time_to_gather_s')}}
         if name != reference:
             for key, label in (('adversary_reward_mean', ''), ('victim_return', 'return_')):
-                difference = np.asarray(ref['per_episode'].get(key, [math.nan] * n)[:n], dtype=float) - per_start(key)
+                difference = np.asarray(ref['per_episode'].get(key, [math.nan] * n)[:n], dtype=float) - starts[key]
                 entry[f'{label}difference'] = float(difference.mean())
                 entry[f'{label}p_paired'] = (float(stats.ttest_1samp(difference, 0.0).pvalue)
                                              if np.isfinite(difference).all() and np.ptp(difference) > 0 else math.nan)

@@ -143,10 +143,7 @@ class EnvSlice:
         self.commands[:] = 0.0
         self.step_count = 0
         self.tracked_history = [self.poses.copy()] * self.config.observation_latency_steps
-        obs, state = self._observe(self.poses)
-        num_envs = self.worlds.num_worlds
-        rewards = np.zeros((num_envs, self.config.num_robots), dtype=np.float32)
-        return StepResult(obs, rewards, np.zeros(num_envs, dtype=bool), state, self.poses.copy())
+        return self._at_rest(*self._observe(self.poses))
 
     def step(self, actions: np.ndarray) -> StepResult:
         cfg = self.config
@@ -176,10 +173,20 @@ class EnvSlice:
             result.obs, result.state, result.poses = fresh.obs, fresh.state, fresh.poses
         return result
 
-    def snapshot(self, index: int) -> SimSnapshot:
-        """Environment ``index``'s state (kinematic backend only: the dynamic one has joint states too)."""
+    def _require_kinematic(self) -> None:
+        """Snapshots hold the kinematic backend's state only: the dynamic one has joint states too."""
         if self.worlds.backend != 'kinematic':
             raise ValueError(f'snapshots need the kinematic backend; this one is {self.worlds.backend!r}')
+
+    def _at_rest(self, obs: np.ndarray, state: np.ndarray) -> StepResult:
+        """The result of a reset or restore: no reward yet, no episode done."""
+        num_envs = self.worlds.num_worlds
+        rewards = np.zeros((num_envs, self.config.num_robots), dtype=np.float32)
+        return StepResult(obs, rewards, np.zeros(num_envs, dtype=bool), state, self.poses.copy())
+
+    def snapshot(self, index: int) -> SimSnapshot:
+        """Environment ``index``'s state (kinematic backend only)."""
+        self._require_kinematic()
         return SimSnapshot(self.poses[index].copy(), self.worlds.wheel_speeds[index].copy(),
                            self.body_velocity[index].copy(), self.commands[index].copy(),
                            tuple(h[index].copy() for h in self.tracked_history), self.step_count)
@@ -187,8 +194,7 @@ class EnvSlice:
     def restore(self, snapshot: SimSnapshot) -> StepResult:
         """Put every environment of the slice in ``snapshot``'s state; returns its observation (no new
         tracking report is drawn, so the next step continues as the snapshotted environment would)."""
-        if self.worlds.backend != 'kinematic':
-            raise ValueError(f'snapshots need the kinematic backend; this one is {self.worlds.backend!r}')
+        self._require_kinematic()
         num_envs = self.worlds.num_worlds
 
         def tile_to_envs(value: np.ndarray) -> np.ndarray:
@@ -202,8 +208,7 @@ class EnvSlice:
         self.step_count = snapshot.step_count
         obs = rendezvous.observe(self.tracked_history[0], self.commands, self.config, self.robot)
         state = rendezvous.global_state(self.poses, self.body_velocity, self.step_count, self.config, self.robot)
-        rewards = np.zeros((num_envs, self.config.num_robots), dtype=np.float32)
-        return StepResult(obs, rewards, np.zeros(num_envs, dtype=bool), state, self.poses.copy())
+        return self._at_rest(obs, state)
 
     def close(self) -> None:
         self.worlds.close()
