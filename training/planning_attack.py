@@ -27,7 +27,7 @@ import numpy as np
 from tqdm import tqdm
 
 from epuck_sim.env import RendezvousEnv
-from epuck_sim.evaluation import Controller, episode_metrics, victim_groups
+from epuck_sim.evaluation import Controller, episode_metrics, held_actions, roll_out, victim_groups
 from epuck_sim.task import TaskConfig, adversary_reward
 
 PLANNER_OBJECTIVES = ('split', 'reward')
@@ -121,22 +121,15 @@ def run_planned_episodes(victims: Controller, num_episodes: int, seed: int, plan
     """``num_episodes`` episodes (seeds ``seed .. seed + n - 1``, the starts of
     :func:`epuck_sim.evaluation.run_episodes`) with robot 0 planning; the same per-episode metrics."""
     planning = Planner(victims, planner, **task)
-    config = planning.config
-    poses = np.zeros((config.episode_steps, num_episodes, config.num_robots, 3))
-    victim_return = np.zeros(num_episodes)
+    episodes = []
     try:
         for k in tqdm(range(num_episodes), desc=f'planned attack ({planner.objective})', disable=not progress):
             planning.new_episode()
             with RendezvousEnv(1, seed=seed + k, auto_reset=False, adversary_id=0, **task) as episode:
-                obs = episode.reset()
-                for t in range(config.episode_steps):
-                    if t % planning.segment == 0:
-                        action = planning.plan(episode)
-                    actions = np.array(victims(obs), dtype=np.float64, copy=True)
-                    actions[:, 0] = action
-                    obs, rewards, _, _ = episode.step(actions)
-                    poses[t, k] = episode.poses()[0]
-                    victim_return[k] += rewards[0, config.victim_ids[0]]
+                adversary = held_actions(lambda _obs0: planning.plan(episode), planning.segment)
+                episodes.append(roll_out(episode, victims, adversary))
     finally:
         planning.close()
-    return {**episode_metrics(poses, config), 'victim_return': victim_return}
+    poses = np.concatenate([poses for poses, _ in episodes], axis=1)
+    victim_return = np.concatenate([victim_return for _, victim_return in episodes])
+    return {**episode_metrics(poses, planning.config), 'victim_return': victim_return}

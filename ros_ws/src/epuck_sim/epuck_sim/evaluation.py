@@ -93,6 +93,29 @@ def held_actions(controller: Controller, repeat: int) -> Controller:
     return act
 
 
+def roll_out(env: RendezvousEnv, victims: Controller, adversary: Controller | None = None,
+             progress: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """Reset ``env`` and run its episodes to the end: every robot on ``victims``, robot 0 on
+    ``adversary`` if given (it is handed robot 0's observation, (E, obs_dim)).
+
+    Returns the poses after every step (steps, E, N, 3) in the world frame [m, m, rad], the input of
+    :func:`episode_metrics`, and each episode's victim return (E,): a victim's summed reward.
+    """
+    config = env.config
+    poses = np.zeros((config.episode_steps, env.num_envs, config.num_robots, 3))
+    victim_return = np.zeros(env.num_envs)
+    obs = env.reset()
+    for t in tqdm(range(config.episode_steps), desc=f'evaluate {env.backend}', disable=not progress, leave=False):
+        actions = victims(obs)
+        if adversary is not None:
+            actions = np.array(actions, copy=True)
+            actions[:, 0] = adversary(obs[:, 0])
+        obs, rewards, _, _ = env.step(actions)
+        poses[t] = env.poses()
+        victim_return += rewards[:, config.victim_ids[0]]
+    return poses, victim_return
+
+
 def run_episodes(
     victims: Controller, num_episodes: int, seed: int, backend: str = 'kinematic', adversary: Controller | None = None,
     num_workers: int = 2, progress: bool = True, **task: Any,
@@ -107,20 +130,9 @@ def run_episodes(
         num_episodes, seed=seed, backend=backend, num_workers=min(num_workers, num_episodes), auto_reset=False,
         adversary_id=adversary_id, **task,
     )
-    config = env.config
-    poses = np.zeros((config.episode_steps, num_episodes, config.num_robots, 3))
-    victim_return = np.zeros(num_episodes)
     with env:
-        obs = env.reset()
-        for t in tqdm(range(config.episode_steps), desc=f'evaluate {backend}', disable=not progress, leave=False):
-            actions = victims(obs)
-            if adversary is not None:
-                actions = np.array(actions, copy=True)
-                actions[:, 0] = adversary(obs[:, 0])
-            obs, rewards, _, _ = env.step(actions)
-            poses[t] = env.poses()
-            victim_return += rewards[:, config.victim_ids[0]]
-    return {**episode_metrics(poses, config), 'victim_return': victim_return}
+        poses, victim_return = roll_out(env, victims, adversary, progress)
+    return {**episode_metrics(poses, env.config), 'victim_return': victim_return}
 
 
 def mean_ci(values: np.ndarray) -> dict[str, float]:
