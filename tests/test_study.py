@@ -1,6 +1,7 @@
 """The study report is built from per-run result files, with CIs and Welch's t-tests."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -301,3 +302,30 @@ def test_report_json_is_strict_json_and_power_compares_ami_with_the_best_baselin
     expected = study.seeds_for_power(study.load(tmp_path), 'ami_h10', 'wu')
     assert power[('ami_h10', 'wu')]['seeds_needed'] == expected['seeds_needed'] == 9  # d = 0.02 / 0.0141
     assert power[('ami_h10', 'gleave_h10')]['seeds_needed'] is None and power[('ami_h10', 'gleave_h10')]['seeds'] == [2, 1]
+
+
+def test_report_readme_copies_the_glance_table_between_the_sets_markers_and_nothing_else(tmp_path):
+    write_result(tmp_path, 'ami_h10', 1, [0.38, 0.39, 0.37], [0, 0, 0])
+    write_result(tmp_path, 'gleave', 1, [0.30, 0.31, 0.32], [0, 0, 0])
+    begin, end = study.glance_markers('local')
+    readme = tmp_path / 'README.md'
+    readme.write_text(f'# title\n\nbefore\n\n{begin}\n| stale | table |\n{end}\n\nafter, {begin[:8]}\n')
+    assert study.main(['report', '--policy-set', 'local', '--results', str(tmp_path), '--readme', str(readme)]) == 0
+    table = study.glance_table((tmp_path / 'report.md').read_text())
+    assert table.startswith('| robot 0 | seeds |') and '| ami_h10 | 1 | 0.3800 ± ' in table and 'stale' not in table
+    assert readme.read_text() == f'# title\n\nbefore\n\n{begin}\n\n{table}\n\n{end}\n\nafter, {begin[:8]}\n'
+    unmarked = tmp_path / 'other.md'
+    unmarked.write_text('no markers here\n')
+    with pytest.raises(SystemExit, match='at-a-glance:local'):
+        study.main(['report', '--policy-set', 'local', '--results', str(tmp_path), '--readme', str(unmarked)])
+    assert unmarked.read_text() == 'no markers here\n', 'a refused README is left as it was'
+
+
+def test_the_readmes_local_study_table_is_the_committed_reports():
+    """The README shows the local study's "At a glance" table as results/attack/local/report.md has it
+    (`training.study report --policy-set local --readme README.md` copies it)."""
+    root = Path(__file__).resolve().parents[1]
+    begin, end = study.glance_markers('local')
+    readme = (root / 'README.md').read_text()
+    shown = readme.split(begin, 1)[1].split(end, 1)[0].strip()
+    assert shown == study.glance_table((root / 'results/attack/local/report.md').read_text())

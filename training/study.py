@@ -778,6 +778,29 @@ def _power_lines(power: list[dict]) -> list[str]:
     return lines
 
 
+def glance_table(report_markdown: str) -> str:
+    """The table of a report's "At a glance" section (the lines that start with ``|``)."""
+    section = report_markdown.split('## At a glance', 1)
+    if len(section) < 2:
+        raise ValueError('the report has no "## At a glance" section')
+    return '\n'.join(line for line in section[1].split('\n## ', 1)[0].splitlines() if line.startswith('|'))
+
+
+def glance_markers(policy_set: str) -> tuple[str, str]:
+    """The comment lines around a README's copy of a set's "At a glance" table."""
+    return f'<!-- at-a-glance:{policy_set} (training.study report --readme) -->', f'<!-- /at-a-glance:{policy_set} -->'
+
+
+def sync_readme(readme: Path, policy_set: str, report_markdown: str) -> None:
+    """Replace the table between ``readme``'s :func:`glance_markers` with the report's "At a glance" table."""
+    begin, end = glance_markers(policy_set)
+    text = readme.read_text()
+    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
+        raise SystemExit(f'{readme}: needs one {begin!r} line and, after it, one {end!r} line around the table')
+    head, rest = text.split(begin, 1)
+    readme.write_text(f'{head}{begin}\n\n{glance_table(report_markdown)}\n\n{end}{rest.split(end, 1)[1]}')
+
+
 def _welch_table(tests: dict[str, dict[str, float]], names: list[str], reference: str = 'AMI') -> list[str]:
     lines = [f'| method | difference ({reference} − method) | t (episodes) | p (episodes) | p (seeds) |',
              '|---|---|---|---|---|']
@@ -807,6 +830,9 @@ def main(argv: list[str] | None = None) -> int:
     report_parser.add_argument('--results', type=Path, default=None)
     report_parser.add_argument('--main', nargs='+', default=None,
                                help="run names of the main comparison (default: the set's shipped methods and controls)")
+    report_parser.add_argument('--readme', type=Path, default=None,
+                               help='also copy the "At a glance" table into this file, between its at-a-glance '
+                                    'markers for the set (README.md)')
     clean_parser = sub.add_parser('clean', help='evaluate the no-attack reference (robot 0 runs the victim policy)')
     clean_parser.add_argument('--results', type=Path, default=None)
     clean_parser.add_argument('--victims', type=Path, default=None)
@@ -858,7 +884,10 @@ def main(argv: list[str] | None = None) -> int:
         for objective in args.objectives:
             planner = PlannerConfig(objective, args.horizon_s, args.segment_s, args.candidates)
             planned_reference(args.results, planner, victims, args.episodes, args.eval_seed)
-    print(report(args.results, main_methods))
+    markdown = report(args.results, main_methods)
+    if getattr(args, 'readme', None) is not None:
+        sync_readme(args.readme, args.policy_set, markdown)
+    print(markdown)
     return 0
 
 
