@@ -329,3 +329,13 @@ def test_the_readmes_local_study_table_is_the_committed_reports():
     readme = (root / 'README.md').read_text()
     shown = readme.split(begin, 1)[1].split(end, 1)[0].strip()
     assert shown == study.glance_table((root / 'results/attack/local/report.md').read_text())
+
+
+def test_the_clean_runs_lured_figure_is_marked_as_no_attack(tmp_path):
+    write_result(tmp_path, 'ami', 1, [0.38, 0.39, 0.37], [0, 0, 0])
+    write_result(tmp_path, 'clean', 0, [0.23, 0.24, 0.22], [1, 2, 1])
+    markdown = study.report(tmp_path)
+    clean_rows = [line for line in markdown.splitlines() if line.startswith('| clean |') and '%' in line]
+    assert len(clean_rows) == 3 and all('| (100%) |' in row for row in clean_rows), clean_rows  # three tables
+    assert '"Lured" is in parentheses for `clean`' in markdown
+    assert any(line.startswith('| ami |') and '| 0% |' in line for line in markdown.splitlines())

@@ -428,29 +428,36 @@ def plot_diagnostics(groups: dict[str, list[dict]], path: Path) -> bool:
 
 
 def plot_curves(groups: dict[str, list[dict]], path: Path, late_fraction: float = 0.0) -> None:
-    """Adversary reward and victims' final distance against env steps, mean and 95% band over seeds;
-    the last ``late_fraction`` of the longest budget (the stretch ``plateau`` tests) is shaded."""
+    """Adversary reward and victims' final distance against env steps, mean and 95% band over seeds of
+    each seed's moving average over a twentieth of the run (a run of 157 iterations: 8); the last
+    ``late_fraction`` of the longest budget (the stretch ``plateau`` tests, on the raw curves) is shaded."""
     figure, axes = plt.subplots(1, 2, figsize=(12, 4.2))
     ends = [r['curve'][-1]['global_step'] for runs in groups.values() for r in runs if r['curve']]
     if late_fraction and ends:
         for axis in axes:
             axis.axvspan((1.0 - late_fraction) * max(ends), max(ends), color='0.9', zorder=0,
                          label=f'last {late_fraction:.0%} of the budget')
+    windows = set()
     for name, runs in sorted(groups.items()):
         length = min(len(r['curve']) for r in runs)
         if length == 0:
             continue
-        steps = np.array([row['global_step'] for row in runs[0]['curve'][:length]])
+        window = max(1, round(length / 20))
+        windows.add(window)
+        steps = np.array([row['global_step'] for row in runs[0]['curve'][:length]])[window - 1:]
         for axis, key in zip(axes, ('rollout/adversary_reward', 'rollout/final_victim_distance_m')):
-            values = np.array([[row[key] for row in r['curve'][:length]] for r in runs])
+            values = np.array([np.convolve([row[key] for row in r['curve'][:length]], np.ones(window) / window,
+                                           mode='valid') for r in runs])
             mean = values.mean(axis=0)
             axis.plot(steps, mean, label=f'{name} (n={len(runs)})')
             if len(runs) > 1:
                 half = stats.t.ppf(0.975, len(runs) - 1) * values.std(axis=0, ddof=1) / math.sqrt(len(runs))
                 axis.fill_between(steps, mean - half, mean + half, alpha=0.2)
     axes[0].set_ylabel('adversary reward per step (training rollouts)')
-    axes[1].set_ylabel("victims' mean pairwise distance at episode end [m]")
-    _save_curves(figure, axes, 'Attacks on the MAPPO e-puck2 swarm: mean and 95% CI over seeds', path)
+    axes[1].set_ylabel("victims' final mean pairwise distance [m]")
+    smoothing = (f'\neach seed\'s curve a moving average over {"/".join(map(str, sorted(windows)))} iterations'
+                 if windows - {1} else '')
+    _save_curves(figure, axes, f'Attacks on the MAPPO e-puck2 swarm: mean and 95% CI over seeds{smoothing}', path)
 
 
 def _save_curves(figure, axes, title: str, path: Path) -> None:
@@ -485,6 +492,9 @@ def report(results: Path, main_methods: tuple[str, ...] = MAIN_METHODS) -> str:
     floor = best_scripted(groups, table)
     lines = _budget_lines(groups)
     lines += ['## At a glance', ''] + _glance_lines(groups, table, learned, floor, flat)
+    if 'clean' in table:
+        lines += ['', '"Lured" is in parentheses for `clean`: there robot 0 runs the victim policy among the victims, '
+                  'so in the gathered swarm some victim is nearer to it than to the others\' centroid: no one is lured.']
     lines += ['', '## Every run', ''] + _table(table, main)
     lines += ['', "Welch's t-test of AMI against each method (adversary reward per step), over evaluation episodes "
               "and over the seeds' means:", '']
@@ -691,7 +701,7 @@ def _glance_lines(groups: dict[str, list[dict]], table: dict, learned: list[str]
         late_cell = f'{late["late_change"]:+.4f} ± {late["late_change_ci95"]:.4f}' if late else ''
         lines.append(f'| {_label(name)} | {len(entry["seeds"]) if name in learned else ""} | '
                      f'{reward["mean"]:.4f} ± {reward["ci95"]:.4f} | {versus} | {team_cell} | {split_cell} | '
-                     f'{entry["lured_episode_fraction"]:.0%} | {late_cell} | {_wall_minutes(entry)} |')
+                     f'{_lured_cell(name, entry)} | {late_cell} | {_wall_minutes(entry)} |')
     return lines
 
 
@@ -703,8 +713,14 @@ def _table(table: dict, names: list[str]) -> list[str]:
         reward, distance = entry['adversary_reward_mean']['episodes'], entry['victim_distance_final_m']['episodes']
         lines.append(f'| {_label(name)} | {len(entry["seeds"])} | {entry["episodes"]} | '
                      f'{reward["mean"]:.4f} ± {reward["ci95"]:.4f} | {distance["mean"]:.3f} ± {distance["ci95"]:.3f} | '
-                     f'{entry["lured_episode_fraction"]:.0%} | {_wall_minutes(entry)} |')
+                     f'{_lured_cell(name, entry)} | {_wall_minutes(entry)} |')
     return lines
+
+
+def _lured_cell(name: str, entry: dict) -> str:
+    """The fraction of episodes with a lured victim; in parentheses for the clean run, where robot 0 is one
+    of the gathered victims, so some victim is nearer to it than to the others' centroid without any attack."""
+    return f'({entry["lured_episode_fraction"]:.0%})' if name == 'clean' else f'{entry["lured_episode_fraction"]:.0%}'
 
 
 def _budget_lines(groups: dict[str, list[dict]]) -> list[str]:
@@ -730,7 +746,7 @@ def _victim_table(table: dict, names: list[str]) -> list[str]:
 
         lines.append(f'| {name} | {cell("victim_return", ".1f")} | {cell("split_final", ".2f")} | '
                      f'{cell("gathered_final", ".2f")} | {cell("time_to_gather_s", ".1f")} | '
-                     f'{entry["lured_episode_fraction"]:.0%} |')
+                     f'{_lured_cell(name, entry)} |')
     return lines
 
 
