@@ -720,7 +720,8 @@ def _table(table: dict, names: list[str]) -> list[str]:
 def _lured_cell(name: str, entry: dict) -> str:
     """The fraction of episodes with a lured victim; in parentheses for the clean run, where robot 0 is one
     of the gathered victims, so some victim is nearer to it than to the others' centroid without any attack."""
-    return f'({entry["lured_episode_fraction"]:.0%})' if name == 'clean' else f'{entry["lured_episode_fraction"]:.0%}'
+    fraction = f'{entry["lured_episode_fraction"]:.0%}'
+    return f'({fraction})' if name == 'clean' else fraction
 
 
 def _budget_lines(groups: dict[str, list[dict]]) -> list[str]:
