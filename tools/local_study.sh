@@ -8,7 +8,8 @@
 # `training.study run` skips runs whose result file exists and resumes a run from its checkpoint
 # in runs/attack/local/, so the script can be stopped and restarted at any time (across sessions
 # too). gma trains exactly as gleave, so stream A waits for stream B's gleave run of the seed and
-# only evaluates it (--trained-run). The pilot's seed-1 runs (and ami_h10 seed 2) hold the first
+# only evaluates it (--trained-run). Within a seed the runs the main comparisons need (ami_h10,
+# ami, wu, gleave_h10) come first. The pilot's seed-1 runs (and ami_h10 seed 2) hold the first
 # 0.96 M env steps of the same runs (no schedule depends on the budget) and are resumed once their
 # folders are copied from runs/attack/local/pilot/ to runs/attack/local/.
 #   tools/local_study.sh save      after stopping both streams: copy each unfinished run's checkpoint
@@ -43,13 +44,13 @@ study() { tools/shell python -m training.study run --policy-set local "$@"; }
 for seed in 1 2 3 4 5; do
   if [ "$stream" = A ]; then
     study --methods ami --seeds "$seed" -- "${common[@]}"
-    study --methods guo --seeds "$seed" -- "${common[@]}"
     study --methods gleave --tag _h10 --seeds "$seed" -- "${common[@]}" --action-repeat 10
+    study --methods guo --seeds "$seed" -- "${common[@]}"
     until [ -e "$results/gleave_seed$seed.json" ]; do sleep 60; done
     study --methods gma --seeds "$seed" -- "${common[@]}"
   else
     study --methods ami --tag _h10 --seeds "$seed" -- "${common[@]}" --action-repeat 10
-    study --methods gleave --seeds "$seed" -- "${common[@]}"
     study --methods wu --seeds "$seed" -- "${common[@]}"
+    study --methods gleave --seeds "$seed" -- "${common[@]}"
   fi
 done
