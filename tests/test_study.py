@@ -120,6 +120,25 @@ def test_ablations_and_the_lambda_sweep_get_their_own_tables_and_figure(tmp_path
     assert study.lambda_names(study.load(tmp_path)) == {0.0: 'ami_lambda0', 0.003: 'ami', 0.01: 'ami_lambda0.01'}
 
 
+def test_the_ablation_figure_is_titled_by_what_it_holds(tmp_path, monkeypatch):
+    titles = []
+
+    def capture(figure, title, path):
+        titles.append((figure.axes[0].get_title(), title))
+        study.plt.close(figure)
+
+    monkeypatch.setattr(study, '_save_figure', capture)
+    for method in ('ami', 'ami_h10', 'gleave_h10', 'gleave'):
+        write_result(tmp_path, method, 1, [0.4, 0.41, 0.42], [0, 0, 0])
+    assert study.plot_ablations(study.load(tmp_path), tmp_path / 'ablations.png')
+    write_result(tmp_path, 'ami_untargeted', 1, [0.3, 0.31, 0.32], [0, 0, 0])
+    assert study.plot_ablations(study.load(tmp_path), tmp_path / 'ablations.png')
+    assert titles[0] == ('AMI, its options and their plain-PPO controls',
+                         'AMI options: mean and 95% CI over evaluation episodes, dots are seeds')
+    assert titles[1] == ('AMI and its ablations (gleave = plain PPO)',
+                         'Ablations: mean and 95% CI over evaluation episodes, dots are seeds')
+
+
 def test_no_ablation_figure_without_ablation_runs(tmp_path):
     write_result(tmp_path, 'ami', 1, [0.5, 0.6, 0.7], [0, 0, 0])
     study.report(tmp_path)

@@ -345,9 +345,10 @@ def lambda_sweep(groups: dict[str, list[dict]]) -> dict[float, list[dict]]:
 
 
 def plot_ablations(groups: dict[str, list[dict]], path: Path) -> bool:
-    """The ablation figure: adversary reward of AMI, its ablations and plain PPO (left), and
-    against lambda (right); mean and 95% CI over episodes, one dot per seed. False if there is
-    nothing to plot."""
+    """The ablation figure: adversary reward of AMI, its ablations, its options (e.g. ``ami_h10``)
+    with their controls and plain PPO (left), and against lambda or the influence signal (right);
+    mean and 95% CI over episodes, one dot per seed. Titled by what it holds: a study without
+    ablation runs shows AMI's options. False if there is nothing to plot."""
     tagged = sorted(name for name in groups if name.startswith(tuple(f'{a}_' for a in ABLATIONS)))
     options = sorted(name for name in groups if name.startswith(('ami_', 'gleave_')) and not LAMBDA_RUN.match(name)
                      and name not in (*ABLATIONS, *tagged))  # AMI with options (e.g. ami_h10) and their controls
@@ -368,7 +369,9 @@ def plot_ablations(groups: dict[str, list[dict]], path: Path) -> bool:
     for i, name in enumerate(variants):
         draw(left, i, groups[name], f'C{i}')
     left.set_xticks(range(len(variants)), [f'{n}\n(n={len(groups[n])})' for n in variants], fontsize=8)
-    left.set_title('AMI and its ablations (gleave = plain PPO)')
+    ablated = [n for n in variants if n in (*ABLATIONS, *tagged)]
+    left.set_title('AMI and its ablations (gleave = plain PPO)' if ablated or len(sweep) >= 2 else
+                   'AMI, its options and their plain-PPO controls')
     scripted = [name for name in groups if name in SCRIPTED_ATTACKS]
     if scripted:
         best = max(scripted, key=lambda n: np.mean(groups[n][0]['per_episode'][key]))
@@ -393,7 +396,8 @@ def plot_ablations(groups: dict[str, list[dict]], path: Path) -> bool:
         right.set_title("How much the adversary's own action moves I (last 5 iterations)")
     for axis in (left, right):
         axis.grid(alpha=0.3, axis='y')
-    _save_figure(figure, 'Ablations: mean and 95% CI over evaluation episodes, dots are seeds', path)
+    kind = 'Ablations' if ablated or len(sweep) >= 2 else 'AMI options'
+    _save_figure(figure, f'{kind}: mean and 95% CI over evaluation episodes, dots are seeds', path)
     return True
 
 
