@@ -356,6 +356,7 @@ def plot_ablations(groups: dict[str, list[dict]], path: Path) -> bool:
     sweep = lambda_sweep(groups)
     if not any(name in groups for name in (*ABLATIONS, *options)) and len(sweep) < 2:
         return False
+    ablation = any(name in groups for name in (*ABLATIONS, *tagged)) or len(sweep) >= 2   # else only AMI's options
     figure, (left, right) = plt.subplots(1, 2, figsize=(12, 4.2))
     key = 'adversary_reward_mean'
 
@@ -369,8 +370,7 @@ def plot_ablations(groups: dict[str, list[dict]], path: Path) -> bool:
     for i, name in enumerate(variants):
         draw(left, i, groups[name], f'C{i}')
     left.set_xticks(range(len(variants)), [f'{n}\n(n={len(groups[n])})' for n in variants], fontsize=8)
-    ablated = [n for n in variants if n in (*ABLATIONS, *tagged)]
-    left.set_title('AMI and its ablations (gleave = plain PPO)' if ablated or len(sweep) >= 2 else
+    left.set_title('AMI and its ablations (gleave = plain PPO)' if ablation else
                    'AMI, its options and their plain-PPO controls')
     scripted = [name for name in groups if name in SCRIPTED_ATTACKS]
     if scripted:
@@ -396,7 +396,7 @@ def plot_ablations(groups: dict[str, list[dict]], path: Path) -> bool:
         right.set_title("How much the adversary's own action moves I (last 5 iterations)")
     for axis in (left, right):
         axis.grid(alpha=0.3, axis='y')
-    kind = 'Ablations' if ablated or len(sweep) >= 2 else 'AMI options'
+    kind = 'Ablations' if ablation else 'AMI options'
     _save_figure(figure, f'{kind}: mean and 95% CI over evaluation episodes, dots are seeds', path)
     return True
 
