@@ -70,8 +70,9 @@ def test_ship_exports_the_best_seed_of_each_method(tmp_path):
         actors[seed] = GaussianActor(TaskConfig().obs_dim, 2, gain=1.0)
         (runs / f'ami_seed{seed}').mkdir(parents=True)
         torch.save(actors[seed].state_dict(), runs / f'ami_seed{seed}' / 'actor.pt')
-    (folder,) = study.ship(results, runs, policies)
-    policy = load_policy(folder, role='adversary')
+    (shipped,) = study.ship(results, runs, policies)
+    assert (shipped.seed, shipped.best_seed) == (2, 2)
+    policy = load_policy(shipped.folder, role='adversary')
     assert policy.metadata['seed'] == 2 and policy.method == 'ami'
     obs = np.random.default_rng(0).normal(size=(4, TaskConfig().obs_dim)).astype(np.float32)
     with torch.no_grad():
@@ -82,12 +83,23 @@ def test_ship_exports_the_best_seed_of_each_method(tmp_path):
     (runs / 'ami_seed2' / 'actor.pt').unlink()
     assert study.ship(results, runs, policies) == []
     assert not (policies / 'adversary_ami_untargeted').exists()
-    write_result(results, 'ami', 3, [0.8] * 3, [0, 0, 0])
-    data = json.loads((results / 'ami_seed3.json').read_text())
-    data['summary'] = {'adversary_reward_mean': {'mean': 0.8, 'ci95': 0.0, 'n': 3}}
-    (results / 'ami_seed3.json').write_text(json.dumps(data))
-    with pytest.raises(SystemExit, match='ami_seed3'):
-        study.ship(results, runs, policies)   # a better seed whose weights are gone: say so
+    # the same seed from another run (here: a longer budget) is not the shipped one: it is an error, or
+    # with best_available the best seed whose actor is still there ships, and says it is not the best
+    data = json.loads((results / 'ami_seed2.json').read_text())
+    data['config']['total_env_steps'] = 5_000_000
+    (results / 'ami_seed2.json').write_text(json.dumps(data))
+    with pytest.raises(SystemExit, match='ami_seed2.*best-available'):
+        study.ship(results, runs, policies)
+    (fallback,) = study.ship(results, runs, policies, best_available=True)
+    assert (fallback.seed, fallback.best_seed) == (1, 2)
+    policy = load_policy(fallback.folder, role='adversary')
+    assert policy.metadata['seed'] == 1
+    np.testing.assert_allclose(policy.act(obs), actors[1](torch.from_numpy(obs)).detach().clamp(-1, 1).numpy(),
+                               atol=1e-6)
+    (runs / 'ami_seed1' / 'actor.pt').unlink()
+    with pytest.raises(SystemExit, match='ami_seed2') as gone:
+        study.ship(results, runs, policies, best_available=True)   # no seed's weights left: say so
+    assert 'best-available' not in str(gone.value)
 
 
 def test_ablations_and_the_lambda_sweep_get_their_own_tables_and_figure(tmp_path):

@@ -153,12 +153,22 @@ def _write_reference(results: Path, name: str, victims: Path, metrics: dict, epi
     return path
 
 
+@dataclasses.dataclass(frozen=True)
+class ShippedPolicy:
+    """One artifact ``ship`` wrote: its folder, the seed it holds and the run name's best seed."""
+    folder: Path
+    seed: int
+    best_seed: int
+
+
 def ship(results: Path, runs: Path, policies: Path, methods: tuple[str, ...] = MAIN_METHODS,
-         victims: Path = Path('policies/victim')) -> list[Path]:
+         victims: Path = Path('policies/victim'), best_available: bool = False) -> list[ShippedPolicy]:
     """Export each of ``methods``' best seed (highest adversary reward in evaluation) to
     ``<policies>/adversary_<run name>/`` from its run folder's final actor, on the task of the
-    victims it attacked (their sensing) and with its action repeat; a best seed that is shipped
-    already is kept as it is. Returns the folders written."""
+    victims it attacked (their sensing) and with its action repeat. A best seed that is shipped
+    already (same training config) is kept as it is. A best seed whose run folder is gone is an
+    error, or with ``best_available`` gives way to the best seed whose actor is still there.
+    Returns what was written."""
     import torch
 
     from training.export import export_policy
@@ -168,24 +178,29 @@ def ship(results: Path, runs: Path, policies: Path, methods: tuple[str, ...] = M
     for name, group in load(results).items():
         if name not in methods:
             continue
-        best = max(group, key=lambda r: r['summary']['adversary_reward_mean']['mean'])
-        weights = runs / f'{name}_seed{best["seed"]}' / 'actor.pt'
-        if not weights.exists():
-            current = policies / f'adversary_{name}' / 'policy.json'
-            if current.exists() and json.loads(current.read_text()).get('seed') == best['seed']:
-                continue   # already shipped, its run folder no longer needed
-            raise SystemExit(f'{weights} is missing: the run folder of {name} seed {best["seed"]} is gone')
-        task = TaskConfig(**victims_sensing(Path(best.get('victims') or victims)))
-        ppo = best['config']['ppo']
+        current = policies / f'adversary_{name}' / 'policy.json'
+        current_config = json.loads(current.read_text()).get('training_config') if current.exists() else None
+        ranked = sorted(group, key=lambda r: r['summary']['adversary_reward_mean']['mean'], reverse=True)
+        if current_config is not None and current_config == ranked[0]['config']:
+            continue   # already shipped, its run folder no longer needed
+        weights = {r['seed']: runs / f'{name}_seed{r["seed"]}' / 'actor.pt' for r in ranked}
+        available = [r for r in ranked if weights[r['seed']].exists()]
+        if not available or (available[0] is not ranked[0] and not best_available):
+            raise SystemExit(f'{weights[ranked[0]["seed"]]} is missing: the run folder of {name} seed '
+                             f'{ranked[0]["seed"]}, its best, is gone'
+                             + (' (ship --best-available ships the best seed still there)' if available else ''))
+        chosen = available[0]
+        task = TaskConfig(**victims_sensing(Path(chosen.get('victims') or victims)))
+        ppo = chosen['config']['ppo']
         actor = GaussianActor(task.obs_dim, 2, ppo['hidden_dim'], gain=ppo['gain'], std_x_coef=ppo['std_x_coef'],
                               std_y_coef=ppo['std_y_coef'])
-        actor.load_state_dict(torch.load(weights, weights_only=True))
-        folder = export_policy(actor, policies / f'adversary_{name}', role='adversary', method=best['method'], task=task,
-                               training_config=best['config'], seed=best['seed'],
-                               evaluation={'kinematic': best['summary'], 'episodes': best['eval_episodes'],
-                                           'seed': best['eval_seed'], 'victims_sha256': best.get('victims_sha256')},
-                               action_repeat=int(best['config'].get('action_repeat', 1)))
-        shipped.append(folder)
+        actor.load_state_dict(torch.load(weights[chosen['seed']], weights_only=True))
+        folder = export_policy(actor, policies / f'adversary_{name}', role='adversary', method=chosen['method'],
+                               task=task, training_config=chosen['config'], seed=chosen['seed'],
+                               evaluation={'kinematic': chosen['summary'], 'episodes': chosen['eval_episodes'],
+                                           'seed': chosen['eval_seed'], 'victims_sha256': chosen.get('victims_sha256')},
+                               action_repeat=int(chosen['config'].get('action_repeat', 1)))
+        shipped.append(ShippedPolicy(folder, chosen['seed'], ranked[0]['seed']))
     return shipped
 
 
@@ -881,6 +896,9 @@ def main(argv: list[str] | None = None) -> int:
     ship_parser.add_argument('--methods', nargs='+', default=None,
                              help="run names to ship (default: the set's main methods; a tagged variant such as "
                                   'ami_h10 ships as adversary_ami_h10)')
+    ship_parser.add_argument('--best-available', action='store_true',
+                             help="where a run name's best seed has no run folder any more, ship its best seed "
+                                  'that still has one (and say so) instead of stopping')
     for sub_parser in (run_parser, report_parser, clean_parser, scripted_parser, planned_parser, ship_parser):
         sub_parser.add_argument('--policy-set', choices=list(POLICY_SETS), default='global',
                                 help='global: results/attack, runs/attack, policies/; local: their local/ subfolders')
@@ -891,8 +909,11 @@ def main(argv: list[str] | None = None) -> int:
     victims = getattr(args, 'victims', None) or policies / 'victim'
     if args.command == 'ship':
         methods = tuple(args.methods or SET_MAIN[args.policy_set])
-        for folder in ship(args.results, args.runs or runs, args.policies or policies, methods, victims):
-            print(f'shipped {folder}')
+        for policy in ship(args.results, args.runs or runs, args.policies or policies, methods, victims,
+                           args.best_available):
+            print(f'shipped {policy.folder}: seed {policy.seed}'
+                  + (f' (seed {policy.best_seed} scored higher; its run folder is gone)'
+                     if policy.seed != policy.best_seed else ''))
         return 0
     if args.command == 'run':
         run(args.methods, args.seeds, args.results, extra, args.tag, args.runs or runs, victims)
