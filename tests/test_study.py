@@ -96,6 +96,7 @@ def test_ship_exports_the_best_seed_of_each_method(tmp_path):
     assert policy.metadata['seed'] == 1
     np.testing.assert_allclose(policy.act(obs), actors[1](torch.from_numpy(obs)).detach().clamp(-1, 1).numpy(),
                                atol=1e-6)
+    assert study.ship(results, runs, policies, best_available=True) == []   # already shipped: kept
     (runs / 'ami_seed1' / 'actor.pt').unlink()
     with pytest.raises(SystemExit, match='ami_seed2') as gone:
         study.ship(results, runs, policies, best_available=True)   # no seed's weights left: say so

@@ -166,9 +166,9 @@ def ship(results: Path, runs: Path, policies: Path, methods: tuple[str, ...] = M
     """Export each of ``methods``' best seed (highest adversary reward in evaluation) to
     ``<policies>/adversary_<run name>/`` from its run folder's final actor, on the task of the
     victims it attacked (their sensing) and with its action repeat. A best seed that is shipped
-    already (same training config) is kept as it is. A best seed whose run folder is gone is an
-    error, or with ``best_available`` gives way to the best seed whose actor is still there.
-    Returns what was written."""
+    already (same seed and training config) is kept as it is. A best seed whose run folder is gone
+    is an error, or with ``best_available`` gives way to the best seed whose actor is still there
+    (kept as it is too where it is shipped already). Returns what was written."""
     import torch
 
     from training.export import export_policy
@@ -179,9 +179,10 @@ def ship(results: Path, runs: Path, policies: Path, methods: tuple[str, ...] = M
         if name not in methods:
             continue
         current = policies / f'adversary_{name}' / 'policy.json'
-        current_config = json.loads(current.read_text()).get('training_config') if current.exists() else None
+        shipped_run = json.loads(current.read_text()) if current.exists() else {}
+        shipped_run = (shipped_run.get('seed'), shipped_run.get('training_config'))
         ranked = sorted(group, key=lambda r: r['summary']['adversary_reward_mean']['mean'], reverse=True)
-        if current_config is not None and current_config == ranked[0]['config']:
+        if shipped_run == (ranked[0]['seed'], ranked[0]['config']):
             continue   # already shipped, its run folder no longer needed
         weights = {r['seed']: runs / f'{name}_seed{r["seed"]}' / 'actor.pt' for r in ranked}
         available = [r for r in ranked if weights[r['seed']].exists()]
@@ -190,6 +191,8 @@ def ship(results: Path, runs: Path, policies: Path, methods: tuple[str, ...] = M
                              f'{ranked[0]["seed"]}, its best, is gone'
                              + (' (ship --best-available ships the best seed still there)' if available else ''))
         chosen = available[0]
+        if shipped_run == (chosen['seed'], chosen['config']):
+            continue   # the best seed still there is shipped already
         task = TaskConfig(**victims_sensing(Path(chosen.get('victims') or victims)))
         ppo = chosen['config']['ppo']
         actor = GaussianActor(task.obs_dim, 2, ppo['hidden_dim'], gain=ppo['gain'], std_x_coef=ppo['std_x_coef'],
