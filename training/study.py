@@ -35,7 +35,7 @@ import numpy as np
 from scipy import stats
 
 from ami_swarm.policy_runtime import read_metadata
-from epuck_sim.policy_format import POLICY_SETS, sensing_of
+from epuck_sim.policy_format import METADATA_FILE, POLICY_SETS, sensing_of
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS, ScriptedAttack
 from epuck_sim.task import TaskConfig
 from training import evaluate
@@ -178,9 +178,9 @@ def ship(results: Path, runs: Path, policies: Path, methods: tuple[str, ...] = M
     for name, group in load(results).items():
         if name not in methods:
             continue
-        current = policies / f'adversary_{name}' / 'policy.json'
-        shipped_run = json.loads(current.read_text()) if current.exists() else {}
-        shipped_run = (shipped_run.get('seed'), shipped_run.get('training_config'))
+        folder = policies / f'adversary_{name}'
+        metadata = read_metadata(folder) if (folder / METADATA_FILE).exists() else {}
+        shipped_run = (metadata.get('seed'), metadata.get('training_config'))
         ranked = sorted(group, key=lambda r: r['summary']['adversary_reward_mean']['mean'], reverse=True)
         if shipped_run == (ranked[0]['seed'], ranked[0]['config']):
             continue   # already shipped, its run folder no longer needed
@@ -198,7 +198,7 @@ def ship(results: Path, runs: Path, policies: Path, methods: tuple[str, ...] = M
         actor = GaussianActor(task.obs_dim, 2, ppo['hidden_dim'], gain=ppo['gain'], std_x_coef=ppo['std_x_coef'],
                               std_y_coef=ppo['std_y_coef'])
         actor.load_state_dict(torch.load(weights[chosen['seed']], weights_only=True))
-        folder = export_policy(actor, policies / f'adversary_{name}', role='adversary', method=chosen['method'],
+        folder = export_policy(actor, folder, role='adversary', method=chosen['method'],
                                task=task, training_config=chosen['config'], seed=chosen['seed'],
                                evaluation={'kinematic': chosen['summary'], 'episodes': chosen['eval_episodes'],
                                            'seed': chosen['eval_seed'], 'victims_sha256': chosen.get('victims_sha256')},
