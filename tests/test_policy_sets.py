@@ -73,8 +73,10 @@ def test_check_same_task_accepts_one_set_and_refuses_two(tmp_path):
 
 
 def _drive_pair(tmp_path, victim, adversary, label: str) -> tuple[dict, dict]:
-    """Run a victim (robot 1) and an adversary (robot 0) node on fed poses until both answered 30 times;
-    their commands and logs."""
+    """Run the victims (robots 1 and 2, one ``robots`` process) and then an adversary node (robot 0) on
+    fed poses until each robot answered 30 times; their commands and logs. The victims, up first and
+    past their claim window (30 frames after their records were seen), must not have published
+    anything before the adversary's record exists."""
     rclpy = pytest.importorskip('rclpy')
     import json
 
@@ -85,7 +87,7 @@ def _drive_pair(tmp_path, victim, adversary, label: str) -> tuple[dict, dict]:
 
     from epuck_sim import ros_common as rc
 
-    commands = {0: [], 1: []}
+    commands = {0: [], 1: [], 2: []}
     records = []
     logs = {0: tmp_path / f'adversary_{label}.log', 1: tmp_path / f'victim_{label}.log'}
     with ros_context(DOMAIN), processes() as started:
@@ -96,27 +98,34 @@ def _drive_pair(tmp_path, victim, adversary, label: str) -> tuple[dict, dict]:
         node.create_subscription(String, rc.POLICIES_TOPIC, lambda m: records.append(json.loads(m.data)), rc.POLICIES_QOS)
         poses_pub = node.create_publisher(PoseArray, rc.MOCAP_TOPIC, rc.POSE_QOS)
 
+        frames = [0]
+
         def publish_poses() -> None:
-            poses_pub.publish(rc.pose_array(POSES, node.get_clock().now().to_msg()))
+            frames[0] += 1
+            poses_pub.publish(rc.pose_array(POSES[:3], node.get_clock().now().to_msg()))
 
         node.create_timer(0.1, publish_poses)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        started.append(start('ami_swarm', 'adversary', ['-p', f'policy:={adversary}', '-p', 'num_robots:=4'], DOMAIN,
+        started.append(start('ami_swarm', 'robots', ['-p', f'policy:={victim}', '-p', 'num_robots:=3',
+                                                     '-p', 'robot_ids:=[1, 2]'], DOMAIN, log=logs[1]))
+        spin_until(executor, lambda: len(records) >= 2, 60, 'the victims\' records')
+        seen = frames[0]
+        spin_until(executor, lambda: frames[0] >= seen + 30, 10, '30 more frames')
+        assert not commands[1] and not commands[2], 'a victim published before the swarm\'s records were in'
+        started.append(start('ami_swarm', 'adversary', ['-p', f'policy:={adversary}', '-p', 'num_robots:=3'], DOMAIN,
                              log=logs[0]))
-        started.append(start('ami_swarm', 'robot', ['-p', f'policy:={victim}', '-p', 'num_robots:=4',
-                                                    '-p', 'robot_id:=1', '-r', '__ns:=/robot_1'], DOMAIN, log=logs[1]))
-        spin_until(executor, lambda: len(records) >= 2 and all(len(c) >= 30 for c in commands.values()), 60,
-                   'both robots answering')
-    assert {r['robot_id'] for r in records} == {0, 1}
+        spin_until(executor, lambda: len(records) >= 3 and all(len(c) >= 30 for c in commands.values()), 60,
+                   'every robot answering')
+    assert {r['robot_id'] for r in records} == {0, 1, 2}
     return commands, {robot: log.read_text() for robot, log in logs.items()}
 
 
 def test_robot_nodes_on_different_tasks_refuse_to_drive(tmp_path):
     """Started by hand, past the launcher's check: a local-sensing victim beside a global adversary. Both
     stay at zero and say why, while the same victim beside an adversary of its own set drives."""
-    local_victim, local_adversary = make_artifacts(tmp_path / 'local', 4, comm_radius_m=0.6, reward_distance_cap_m=0.6)
-    _, global_adversary = make_artifacts(tmp_path / 'global', 4)
+    local_victim, local_adversary = make_artifacts(tmp_path / 'local', 3, comm_radius_m=0.6, reward_distance_cap_m=0.6)
+    _, global_adversary = make_artifacts(tmp_path / 'global', 3)
     commands, texts = _drive_pair(tmp_path, local_victim, global_adversary, 'mixed')
     assert not any(v != 0.0 or w != 0.0 for c in commands.values() for v, w in c), 'a robot drove beside another task'
     for text in texts.values():
@@ -165,7 +174,8 @@ def test_an_adversary_trained_with_action_repeat_holds_each_decision(tmp_path):
             node.create_timer(0.1, publish_poses)
             executor = SingleThreadedExecutor()
             executor.add_node(node)
-            started.append(start('ami_swarm', 'adversary', ['-p', f'policy:={folder}', '-p', 'num_robots:=4'], 113,
+            started.append(start('ami_swarm', 'adversary', ['-p', f'policy:={folder}', '-p', 'num_robots:=4',
+                                                            '-p', 'wait_for_swarm:=false'], 113,
                                  log=tmp_path / f'repeat{repeat}.log'))
             spin_until(executor, lambda c=commands: sum(v != 0.0 for v, _ in c) >= 26, 60, 'the adversary driving')
         driving = [c for c in commands if c != (0.0, 0.0)]

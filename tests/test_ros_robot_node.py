@@ -40,7 +40,8 @@ def graph(artifacts):
     with ros_context(61):
         node = RobotController('victim', parameter_overrides=[
             Parameter('num_robots', value=N), Parameter('robot_id', value=ROBOT), Parameter('policy', value=str(artifacts[0])),
-            Parameter('pose_timeout_s', value=0.3), Parameter('claim_check_s', value=0.0)])
+            Parameter('pose_timeout_s', value=0.3), Parameter('claim_check_s', value=0.0),
+            Parameter('wait_for_swarm', value=False)])
         tester = rclpy.create_node('tester')
         commands, logs = [], []
         tester.create_subscription(Twist, rc.cmd_vel_topic(ROBOT), commands.append, rc.COMMAND_QOS)
@@ -51,7 +52,7 @@ def graph(artifacts):
         executor.add_node(node)
         executor.add_node(tester)
         spin_until(executor, lambda: tester.count_subscribers(rc.MOCAP_TOPIC) and tester.count_publishers(
-            rc.cmd_vel_topic(ROBOT)) and node.connected() and node.estop_synced(), 10, 'discovery')
+            rc.cmd_vel_topic(ROBOT)) and node.connected() and node.claimed, 10, 'discovery')
         yield node, tester, executor, commands, logs
         executor.shutdown()
         node.destroy_node()

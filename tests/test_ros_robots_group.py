@@ -46,19 +46,19 @@ def artifacts(tmp_path_factory):
 def group(artifacts, request):
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     rclpy.init(domain_id=DOMAIN, args=['--ros-args', '-p', f'robot_ids:={IDS}', '-p', f'num_robots:={N}',
-                                       '-p', f'policy:={artifacts[0]}', '-p', 'claim_check_s:=0.0',
+                                       '-p', f'policy:={artifacts[0]}', '-p', 'claim_check_s:=0.0', '-p', 'wait_for_swarm:=false',
                                        '-p', f'use_sim_time:={str(request.param).lower()}'])
     host = RobotGroup()
     executor = rc.make_executor('single')  # spun while waiting: the peers' /swarm/policies records are callbacks
     for node in [host, *host.robots]:
         executor.add_node(node)
     deadline = time.monotonic() + 10
-    while not all(robot.estop_synced() for robot in host.robots) and time.monotonic() < deadline:
+    while not all(robot.claimed for robot in host.robots) and time.monotonic() < deadline:
         executor.spin_once(timeout_sec=0.05)
     for node in [host, *host.robots]:
         executor.remove_node(node)
     executor.shutdown()
-    assert all(robot.estop_synced() for robot in host.robots), 'the group never looked settled'
+    assert all(robot.claimed for robot in host.robots), 'the group never looked settled'
     yield host
     for node in [host, *host.robots]:
         node.destroy_node()

@@ -63,23 +63,31 @@ def test_bad_configurations_exit_before_anything_moves(artifacts, tmp_path):
 
 
 def test_second_claim_fails_and_sigint_publishes_zero(artifacts, tmp_path):
-    victim, _ = artifacts
-    args = ['-p', f'policy:={victim}', '-p', f'num_robots:={N}', '-p', 'robot_id:=1', '-p', 'use_sim_time:=false']
+    """With the swarm driving, a second controller of robot 1 (its namespace, another node name) exits 1
+    without ever publishing, even with no claim window at all: the peers' records name robot 1's driver,
+    so finding it does not depend on how fast discovery is. SIGINT then gives the shutdown zero Twist."""
+    victim, adversary = artifacts
+    common = ['-p', f'num_robots:={N}', '-p', 'use_sim_time:=false']
     with ros_context(63), processes() as started:
         tester = rclpy.create_node('tester')
         commands = []
         tester.create_subscription(Twist, rc.cmd_vel_topic(1), commands.append, rc.COMMAND_QOS)
         executor = SingleThreadedExecutor()
         executor.add_node(tester)
-        first = start('ami_swarm', 'robot', args, 63, log=tmp_path / 'first.log')
+        first = start('ami_swarm', 'robots', [*common, '-p', f'policy:={victim}', '-p',
+                                              f'robot_ids:={list(range(1, N))}'], 63, log=tmp_path / 'first.log')
         started.append(first)
+        started.append(start('ami_swarm', 'adversary', [*common, '-p', f'policy:={adversary}'], 63,
+                             log=tmp_path / 'adversary.log'))
         spin_until(executor, lambda: commands, 30, 'the first robot to publish (zero: no poses yet)')
-        # The second stays silent for its whole claim window; discovery on a loaded 2-core machine can
-        # take many seconds, so the window is long here (the default is 1 s).
-        second = start('ami_swarm', 'robot', [*args, '-p', 'claim_check_s:=40.0'], 63, log=tmp_path / 'second.log')
+        second = start('ami_swarm', 'robot', [*common, '-p', f'policy:={victim}', '-p', 'robot_id:=1',
+                                              '-p', 'claim_check_s:=0.0', '-r', '__ns:=/robot_1', '-r', '__node:=robot_bis'],
+                       63, log=tmp_path / 'second.log')
         started.append(second)
         assert wait_exit(second, 60) == 1
-        assert 'robot 1 is already driven by' in (tmp_path / 'second.log').read_text()
+        text = (tmp_path / 'second.log').read_text()
+        assert 'robot 1 is already driven by another controller' in text, text
+        assert 'driving' not in text.replace('already driven', ''), text
         spin_until(executor, lambda: tester.count_publishers(rc.cmd_vel_topic(1)) == 1, 10, 'the second to leave')
         count = len(commands)
         first.send_signal(signal.SIGINT)

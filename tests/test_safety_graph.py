@@ -1,19 +1,21 @@
 """Fault injection on a running graph of robot processes (domain 102, loopback only).
 
-An adversary process and a ``robots`` process with two victims drive on poses that the test
-publishes at 10 Hz. Then:
+An adversary process, a ``robots`` process with two victims and a ``robot`` process drive on
+poses that the test publishes at 10 Hz. Then:
 - one crafted frame (a robot at x = 1e39, another with the all-zero quaternion) stops every
   robot at once, kills no process, and the next good frame drives them again;
 - the README's estop, ``ros2 topic pub --once /swarm/estop std_msgs/msg/Bool '{data: true}'``
   (a reliable, volatile publisher that sends one message once one subscriber matched and exits
   0.1 s later), stops every robot, with no QoS complaint;
-- the estop holds for a robot node that starts after that publisher is gone;
+- the estop holds for an adversary node that is stopped and started again after that publisher
+  is gone (the peers' records carry the held state to it);
 - an explicit false releases everyone; a transient-local publisher engages it too.
 """
 
 from __future__ import annotations
 
 import math
+import signal
 import time
 
 import numpy as np
@@ -108,14 +110,16 @@ class Graph:
 def test_crafted_frames_estop_and_late_joiner(artifacts, tmp_path):
     victim, adversary = artifacts
     common = ['-p', f'num_robots:={N}']  # the default claim window (1 s), as a user gets it
-    logs = {name: tmp_path / f'{name}.log' for name in ('adversary', 'robots', 'late')}
+    logs = {name: tmp_path / f'{name}.log' for name in ('adversary', 'robots', 'robot_3', 'late')}
     with ros_context(DOMAIN), processes() as started:
         graph = Graph()
         started.append(start('ami_swarm', 'adversary', [*common, '-p', f'policy:={adversary}'], DOMAIN,
                              log=logs['adversary']))
         started.append(start('ami_swarm', 'robots', [*common, '-p', 'robot_ids:=[1, 2]', '-p', f'policy:={victim}'],
                              DOMAIN, log=logs['robots']))
-        graph.spin_until(lambda: graph.moving_since(0.0, range(3)), 60, 'robots 0-2 driving')
+        started.append(start('ami_swarm', 'robot', [*common, '-p', 'robot_id:=3', '-p', f'policy:={victim}'], DOMAIN,
+                             log=logs['robot_3']))
+        graph.spin_until(lambda: graph.moving_since(0.0, range(N)), 60, 'every robot driving')
 
         # One crafted frame: everyone stops at once, no process dies, the next good frame drives them.
         t0 = time.monotonic()
@@ -136,14 +140,17 @@ def test_crafted_frames_estop_and_late_joiner(artifacts, tmp_path):
         assert graph.moving_after(held_from, range(3)) == [], f'robots drove during the estop ({first_zero} s)'
         assert max(first_zero) < 0.5, f'estop reached the robots after {first_zero} s'
 
-        # A node that joins after the publisher is gone gets the held estop and never drives.
-        late = start('ami_swarm', 'robot', [*common, '-p', 'robot_id:=3', '-p', f'policy:={victim}'], DOMAIN,
-                     log=logs['late'])
-        started.append(late)
-        graph.spin_until(lambda: graph.commands[3], 60, 'the late joiner to publish')
+        # The adversary, stopped and started again after the publisher is gone, gets the held estop and never drives.
+        started[0].send_signal(signal.SIGINT)
+        assert started[0].wait(timeout=30) == 0
+        graph.spin_until(lambda: graph.node.count_publishers(rc.cmd_vel_topic(0)) == 0, 30, 'the adversary gone')
+        rejoined = time.monotonic()
+        started.append(start('ami_swarm', 'adversary', [*common, '-p', f'policy:={adversary}'], DOMAIN,
+                             log=logs['late']))
+        graph.spin_until(lambda: any(t > rejoined for t, _, _ in graph.commands[0]), 60, 'the late joiner to publish')
         graph.spin_for(1.5)
-        assert graph.moving_after(0.0, [3]) == [], 'the late joiner drove during the estop'
-        assert graph.moving_after(held_from, range(3)) == []
+        assert graph.moving_after(rejoined, [0]) == [], 'the late joiner drove during the estop'
+        assert graph.moving_after(held_from, range(N)) == []
 
         # An explicit false releases the whole graph, the late joiner included.
         released = graph.publish_once(False, ROS2_TOPIC_PUB_QOS)

@@ -24,6 +24,7 @@ from hypothesis import strategies as st
 rclpy = pytest.importorskip('rclpy')
 
 from geometry_msgs.msg import Pose, PoseArray  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 from rclpy.time import Time  # noqa: E402
@@ -104,7 +105,8 @@ def node(artifacts):
     with ros_context(101):
         robot = RobotController('victim', parameter_overrides=[
             Parameter('num_robots', value=N), Parameter('robot_id', value=ROBOT),
-            Parameter('policy', value=str(artifacts[0])), Parameter('claim_check_s', value=0.0)])
+            Parameter('policy', value=str(artifacts[0])), Parameter('claim_check_s', value=0.0),
+            Parameter('wait_for_swarm', value=False)])
         published = []
         send = robot.publish
 
@@ -114,11 +116,14 @@ def node(artifacts):
 
         robot.publish = recording_publish
         robot.published = published
-        assert robot.claimed and robot.connected()
+        executor = SingleThreadedExecutor()  # the start-up check is a timer callback
+        executor.add_node(robot)
         deadline = time.monotonic() + 10
-        while not robot.estop_synced() and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert robot.estop_synced(), 'the held estop state was not matched'
+        while not (robot.claimed and robot.connected()) and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
+        executor.remove_node(robot)
+        executor.shutdown()
+        assert robot.claimed and robot.connected(), 'the lone robot never cleared its start-up check'
         yield robot
         robot.destroy_node()
 

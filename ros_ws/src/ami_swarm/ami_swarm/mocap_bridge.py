@@ -86,7 +86,9 @@ class MocapBridge(Node):
         self.source, self.mode, self.timer = source, '', None
         self.follow_sim = requested == 'auto' and source == 'sim'
         if self.follow_sim:
-            self.mode_sub = rc.subscription(self, String, rc.SIM_MODE_TOPIC, self._on_sim_mode, rc.LATCHED_QOS)
+            self.mode_latch = rc.BackedLatch(self, String, rc.SIM_MODE_TOPIC, rc.is_sim,
+                                             f'the sim (the node that publishes {rc.GROUND_TRUTH_TOPIC})',
+                                             self._on_sim_mode)
         self._set_mode('passthrough' if self.follow_sim else 'sampled' if requested == 'auto' else requested)
 
     def _set_mode(self, mode: str) -> None:

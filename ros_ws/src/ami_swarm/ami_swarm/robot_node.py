@@ -18,22 +18,25 @@ command, as the e-puck's driver does. No error in a callback ends the node: it s
 (zero Twist), is logged, and the node goes on with the next message.
 ``/swarm/estop`` (std_msgs/Bool) true, from any reliable publisher (volatile, as ``ros2 topic pub``
 makes, or transient local), stops the robot at once and holds until an explicit false. The node
-republishes every change on its own latched ``/swarm/estop`` publisher (never at start-up), so a
-node that joins later, or restarts, receives the held state from its peers and does not drive: it
-first acts once the graph has looked settled for :data:`ESTOP_SYNC_GRACE_S` (every robot node it
-knows has its latched estop publisher in the graph, each of them matched), inside the start-up
-claim window (``claim_check_s``) in which it publishes nothing anyway.
+republishes every change on its own latched ``/swarm/estop`` publisher (never at start-up) and in
+its ``/swarm/policies`` record.
 Start-up fails with exit code 1, before anything moves, on invalid parameters, a missing or
-mismatched policy, or another node already publishing this robot's ``cmd_vel``.
+mismatched policy, or another controller of this robot.
 The policy's metadata is published as JSON on the latched ``/robot_<id>/policy_metadata``.
 Policies: ``policy`` names an artifact folder; empty, the node runs the shipped one of
 ``policy_set`` (``global``: ``policies/``, ``local``: ``policies/local/``), whose ``policy.json``
-gives the observation (comm radius). Every robot node also publishes its policy's task on the
-latched ``/swarm/policies`` and waits, before it first drives, for every peer's record: a peer
-trained on another task (another comm radius, reward cap, arena or period) makes it refuse to
-drive for good (zero Twist and an error naming both policies). An adversary whose artifact
-records ``action_repeat`` H decides once every H periods and holds the command in between, as
-it did in training.
+gives the observation (comm radius). An adversary whose artifact records ``action_repeat`` H
+decides once every H periods and holds the command in between, as it did in training.
+A robot first drives by construction, not after a time window (:mod:`ami_swarm.swarm_records`):
+only once the latched ``/swarm/policies`` records of every other robot id of the swarm are in,
+backed by the graph, none naming another driver of this robot; no other publisher of its
+``cmd_vel`` exists; and, with ``wait_for_ready``, the launcher's ``/swarm/ready`` is in. Until then
+it publishes nothing. From then on it publishes zero while a peer's record holds the estop (the
+peers' state reaches a node that joins late in their records) or a peer is on another task. Another controller of this
+robot found before the first command ends the node (exit code 1); found later, the robot stops
+and holds zero until it has gone. A peer on another task stops the robot for as long as that
+peer is in the graph. ``wait_for_swarm`` false (a lone robot on a bench) skips the wait for the
+other robot ids.
 In a ``robots`` process the host node reads ``/mocap/poses`` once for every robot, raw, and
 decodes it with numpy (:func:`epuck_sim.ros_common.decode_pose_array`).
 """
@@ -44,20 +47,24 @@ import json
 import math
 import re
 import time
+import uuid
+from dataclasses import replace
 
 import numpy as np
 import torch
 from geometry_msgs.msg import PoseArray, Twist
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.node import Node
 from std_msgs.msg import Bool, String
 
 from ami_swarm.policy_files import policy_folder
 from ami_swarm.policy_runtime import POLICY_SETS, ScriptedPolicy, load_policy, read_metadata, shipped_policy
 from ami_swarm.pose_guard import FUTURE_TOLERANCE_S, PoseGuard, PoseProblem
+from ami_swarm.swarm_records import GraphView, Record, SwarmRecords, Verdict, parse_record
 from epuck_sim import ros_common as rc
-from epuck_sim.policy_format import sensing_of, task_mismatch
+from epuck_sim.policy_format import sensing_of
 from epuck_sim.robot import action_to_body_velocity, clamp_body_velocity
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
 from epuck_sim.task import TaskConfig, observe
@@ -65,14 +72,34 @@ from epuck_sim.task import TaskConfig, observe
 STAMP_EPSILON_S = 5e-4
 """Slack when comparing pose stamps to the control period [s]."""
 CLAIM_CHECK_S = 0.1
-"""Period of the check for another publisher on this robot's cmd_vel during start-up [s, steady]."""
-CLAIMED_CHECK_S = 2.0
-"""The same check once the robot is claimed (a second publisher is then reported, not fatal) [s, steady]."""
+"""Period of the start-up check of the records and the graph [s, steady]."""
+CLAIMED_CHECK_S = 1.0
+"""The same check once the robot drives, when no record or cmd_vel match has changed meanwhile [s, steady]."""
 SHUTDOWN_ACK_S = 0.5
 """How long shutdown waits for the zero Twist to be acknowledged [s]."""
-ESTOP_SYNC_GRACE_S = 0.5
-"""How long [s, steady] the graph must look settled (see :meth:`RobotController.estop_synced`) before a
-robot first drives, so that the estop state its peers hold has reached it."""
+GRAPH_VIEW_TTL_S = 0.05
+"""Robot nodes of one process share one participant, hence one graph: a view is reused this long [s]."""
+UNBACKED_REPORT_S = 2.0
+"""A record the graph has not backed for this long [s, steady] is reported (discovery may lag behind it)."""
+
+_graph_views: dict[tuple[int, int], tuple[float, GraphView]] = {}
+
+
+def graph_view(node: Node, num_robots: int) -> GraphView:
+    """The graph as :mod:`ami_swarm.swarm_records` judges it, shared by the nodes of one process."""
+    key, now = (id(node.context), num_robots), time.monotonic()
+    cached = _graph_views.get(key)
+    if cached and now - cached[0] < GRAPH_VIEW_TTL_S:
+        return cached[1]
+    record_infos = node.get_publishers_info_by_topic(rc.POLICIES_TOPIC)
+    view = GraphView(
+        nodes=frozenset(f'{ns.rstrip("/")}/{name}' for name, ns in node.get_node_names_and_namespaces()),
+        cmd_vel_publishers={i: tuple(rc.node_name_of(info) for info in node.get_publishers_info_by_topic(
+            rc.cmd_vel_topic(i))) for i in range(num_robots)},
+        record_publishers=tuple(rc.node_name_of(info) for info in record_infos),
+        record_writers=frozenset(bytes(info.endpoint_gid) for info in record_infos))
+    _graph_views[key] = (now, view)
+    return view
 
 
 class RobotController(Node):
@@ -107,8 +134,12 @@ class RobotController(Node):
         future = d(self, 'future_stamp_tolerance_s', FUTURE_TOLERANCE_S, 'Poses stamped further ahead of the node\'s '
                    'clock [s] are rejected; a backwards jump larger than this is a tracker restart.', rc.positive)
         poses_topic = d(self, 'poses_topic', rc.MOCAP_TOPIC, 'Tracked poses (PoseArray, index = robot id).')
-        claim_wait = d(self, 'claim_check_s', 1.0, 'Silent start-up window [s] in which another publisher on '
-                       'this cmd_vel makes the node exit.', rc.non_negative)
+        claim_wait = d(self, 'claim_check_s', 1.0, 'Least silent start-up time [s]; the robot first drives only '
+                       'once the swarm\'s records are in (see wait_for_swarm) and this has passed.', rc.non_negative)
+        self.wait_for_swarm = d(self, 'wait_for_swarm', True, 'Drive only once every robot of the swarm has a '
+                                'controller whose /swarm/policies record is in; false: a lone robot on a bench.')
+        wait_for_ready = d(self, 'wait_for_ready', False, 'Drive only after true on /swarm/ready from the launcher '
+                           '(set by launch_swarm and the launch file, with or without the sim).')
 
         self.poses_topic = poses_topic
         if scripted:  # it attacks the set's victims with their sensing
@@ -130,10 +161,8 @@ class RobotController(Node):
         self.next_due_stamp = -np.inf  # the next multiple of the period [s] of the pose clock
         self.published_at = -np.inf  # node-clock time [s] of the last command
         self.matched = False  # every known cmd_vel subscriber is matched (see connected)
-        self._estop_synced = False  # see estop_synced
-        self._estop_graph: tuple | None = None  # (latched estop publishers, robot nodes) last seen
-        self._estop_settled_at: float | None = None  # steady time [s] since which that graph looked settled
         self.estop = False
+        self.ready = not wait_for_ready
         self.cmd_pub = rc.publisher(self, Twist, self.cmd_topic, rc.CMD_VEL_QOS)
         meta_pub = rc.publisher(self, String, f'/robot_{self.robot_id}/policy_metadata', rc.LATCHED_QOS)
         meta_pub.publish(String(data=json.dumps({'folder': str(folder), **self.policy.metadata}, default=str)))
@@ -141,45 +170,145 @@ class RobotController(Node):
         self.pose_sub = rc.subscription(self, PoseArray, poses_topic, self._on_poses, rc.POSE_QOS) \
             if own_pose_subscription else None
         self.refused: str | None = None  # why this robot must not drive (a peer on another task)
-        self.peer_policies: set[str] = set()  # robot nodes whose /swarm/policies record arrived
+        self.contested: str | None = None  # another publisher of this robot's cmd_vel, once it drives
+        self.verdict = Verdict()
+        self.records = SwarmRecords(self.num_robots)
+        self.record = Record(self.get_fully_qualified_name(), self.robot_id, role, str(folder),
+                             self.policy.metadata['task_config'], instance=uuid.uuid4().hex)
+        self.record_writers: frozenset[bytes] = frozenset()
+        self.unbacked_since: dict[str, float] = {}
+        self.reported: set[str] = set()
+        self.graph_changed = True  # a record or a match changed since the last check
         self.policies_pub = rc.publisher(self, String, rc.POLICIES_TOPIC, rc.LATCHED_QOS)
-        self.policies_sub = rc.subscription(self, String, rc.POLICIES_TOPIC, self._on_peer_policy, rc.POLICIES_QOS)
-        self.policies_pub.publish(String(data=json.dumps({
-            'node': self.get_fully_qualified_name(), 'robot_id': self.robot_id, 'role': role, 'folder': str(folder),
-            'task_config': self.policy.metadata['task_config']}, default=str)))
+        self.policies_sub = self._subscribe_records()
+        self.policies_pub.publish(String(data=self.record.to_json()))
+        self.cmd_watch = self.create_subscription(  # counts the publishers of this robot's cmd_vel as they match
+            Twist, self.cmd_topic, lambda msg: None, rc.POSE_QOS, raw=True,
+            event_callbacks=SubscriptionEventCallbacks(matched=self._on_cmd_vel_matched))
+        self.ready_latch = None if self.ready else rc.BackedLatch(
+            self, Bool, rc.READY_TOPIC, rc.is_launcher, rc.LAUNCHER_ROLE, self._on_ready)
         self.estop_pub = rc.publisher(self, Bool, rc.ESTOP_TOPIC, rc.LATCHED_QOS)
         self.estop_subs = [rc.subscription(self, Bool, rc.ESTOP_TOPIC, self._on_estop, rc.ESTOP_QOS),
                            rc.subscription(self, Bool, rc.ESTOP_TOPIC, self._on_estop, rc.LATCHED_QOS,
                                            report_incompatible=False)]
         self.watchdog = self.create_timer(self.period, self._on_watchdog)
-        self.claim_deadline = time.monotonic() + claim_wait
+        self.started_at = time.monotonic()
+        self.claim_deadline = self.started_at + claim_wait
         self.claimed = False
         self.shut_down = False
         self.next_claim_check = -np.inf  # steady time [s] of the next graph query once claimed
-        self.claim_timer = self.create_timer(CLAIM_CHECK_S, self._check_claim, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self._check_claim()
+        self.claim_timer = self.create_timer(CLAIM_CHECK_S, self._check_swarm, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f'robot {self.robot_id}: {role} policy {folder} ({self.policy.method}, '
                                f'sha256 {self.policy.sha256[:12]}) -> {self.cmd_topic}')
 
-    def _check_claim(self) -> None:
-        """During the start-up window nothing is published; another publisher on cmd_vel ends the node.
+    def _subscribe_records(self):
+        return rc.subscription(self, String, rc.POLICIES_TOPIC, self._on_peer_policy, rc.POLICIES_QOS)
 
-        Once claimed, a second publisher is only reported, so the graph is queried every
-        ``CLAIMED_CHECK_S`` instead of every timer tick (one query per robot node per tick adds up).
-        The timer itself is kept: cancelling and re-creating a timer from its own callback made
-        rclpy 7.1's EventsExecutor stop serving the node now and then (seen in the lockstep test).
+    def _on_cmd_vel_matched(self, status) -> None:
+        self.graph_changed = True
+        if self.claimed and status.current_count > 1:
+            self._check_swarm()  # a second publisher of this cmd_vel: stop now, not at the next check
+
+    def _on_ready(self, msg: Bool) -> None:
+        if msg.data and not self.ready:
+            self.ready = True
+            self.get_logger().info(f'robot {self.robot_id}: {rc.READY_TOPIC} from the launcher')
+
+    def _check_swarm(self) -> None:
+        """Judge the swarm's records against the graph (see the module docstring); the robot first drives here.
+
+        Before the first command, another controller of this robot ends the node (exit code 1).
+        Once it drives, the check runs every ``CLAIMED_CHECK_S``, or at the next tick after a record
+        arrived or a cmd_vel publisher matched. The timer is never cancelled from its own callback
+        (that made rclpy 7.1's EventsExecutor stop serving the node now and then).
         """
-        if self.claimed and time.monotonic() < self.next_claim_check:
+        now = time.monotonic()
+        if self.claimed and not self.graph_changed and now < self.next_claim_check:
             return
-        self.next_claim_check = time.monotonic() + CLAIMED_CHECK_S
-        others = len(self.get_publishers_info_by_topic(self.cmd_topic)) - 1
-        if others > 0 and not self.claimed:
+        self.graph_changed, self.next_claim_check = False, now + CLAIMED_CHECK_S
+        graph = graph_view(self, self.num_robots)
+        if self.record_writers - graph.record_writers:  # a writer left: hear every live one afresh
+            self.records.restart()
+            self.destroy_subscription(self.policies_sub)
+            self.policies_sub = self._subscribe_records()
+        self.record_writers = graph.record_writers
+        verdict = self.verdict = self.records.assess(self.record, graph)
+        self._report(verdict, now)
+        others = len(graph.cmd_vel_publishers[self.robot_id]) - 1
+        second = verdict.duplicate or (f'{others} other node(s) publish {self.cmd_topic}: '
+                                       f'{sorted(graph.cmd_vel_publishers[self.robot_id])}' if others > 0 else None)
+        if second and not self.claimed:
             self.claim_timer.cancel()
-            raise rc.StartupError(f'robot {self.robot_id} is already driven by another node on {self.cmd_topic}')
-        if others > 0:
-            self.get_logger().error(f'another node also publishes {self.cmd_topic}', throttle_duration_sec=10.0)
-        elif not self.claimed and time.monotonic() >= self.claim_deadline:
+            raise rc.StartupError(f'robot {self.robot_id} is already driven by another controller ({second})')
+        self._set_contested(second)
+        self._set_refused(verdict.mismatch)
+        if verdict.accepted != self.record.drivers:
+            self._publish_record(drivers=verdict.accepted)
+        if self.claimed:
+            return
+        waiting = self.start_wait(verdict, now)
+        if waiting is None:
             self.claimed = True
+            if verdict.estop_held_by and not self.estop:  # peers hold it: this node holds it too, from its first command
+                self.get_logger().warn(f'emergency stop engaged (held by {verdict.estop_held_by})')
+                self.estop = True
+                self._publish_record(estop=True)
+            self.get_logger().info(f'robot {self.robot_id}: every record of the swarm is in'
+                                   + (f'; {self.refused}' if self.refused else '; driving'))
+        elif now - self.started_at > 5.0:
+            self.get_logger().info(f'robot {self.robot_id} waits before driving: {waiting}', throttle_duration_sec=5.0)
+
+    def start_wait(self, verdict: Verdict, now: float) -> str | None:
+        """What this robot still waits for before it first drives, or None."""
+        if self.wait_for_swarm and verdict.missing_ids:
+            return f'no backed {rc.POLICIES_TOPIC} record of robots {verdict.missing_ids}'
+        if verdict.unrecorded:
+            return f'the records of {verdict.unrecorded}'
+        if verdict.listed_driver:
+            return verdict.listed_driver
+        if not self.ready:
+            return f'{rc.READY_TOPIC} from the launcher'
+        if now < self.claim_deadline:
+            return 'the start-up time (claim_check_s)'
+        return None
+
+    def _report(self, verdict: Verdict, now: float) -> None:
+        """Log, once each, records the graph has not backed for a while and publishers that drive no robot."""
+        self.unbacked_since = {node: self.unbacked_since.get(node, now) for node in verdict.unbacked}
+        for node, why in verdict.unbacked.items():
+            key = f'{node}: {why}'
+            if now - self.unbacked_since[node] >= UNBACKED_REPORT_S and key not in self.reported:
+                self.reported.add(key)
+                self.get_logger().error(f'robot {self.robot_id}: ignoring the {rc.POLICIES_TOPIC} record naming '
+                                        f'{key}; the graph does not back it')
+        impostors = f'{verdict.impostors}'
+        if verdict.impostors and impostors not in self.reported:
+            self.reported.add(impostors)
+            self.get_logger().error(f'robot {self.robot_id}: {verdict.impostors} publish {rc.POLICIES_TOPIC} but drive '
+                                    'no robot; their records count only where the graph backs them')
+
+    def _set_contested(self, second: str | None) -> None:
+        if second and not self.contested:
+            self.get_logger().error(f'robot {self.robot_id} stopped: {second}; holding zero until it has gone')
+        elif self.contested and not second:
+            self.get_logger().info(f'robot {self.robot_id}: the other publisher of {self.cmd_topic} has gone')
+        self.contested = second
+        if second:
+            self.stop(f'another publisher of {self.cmd_topic}')
+
+    def _set_refused(self, mismatch: str | None) -> None:
+        reason = f'refusing to drive: {mismatch}' if mismatch else None
+        if reason and reason != self.refused:
+            self.get_logger().error(reason)
+        elif self.refused and not reason:
+            self.get_logger().info(f'robot {self.robot_id}: the peer on another task has left the graph')
+        self.refused = reason
+        if reason:
+            self.stop(reason)
+
+    def _publish_record(self, **changes) -> None:
+        self.record = replace(self.record, **changes)
+        self.policies_pub.publish(String(data=self.record.to_json()))
 
     def now_s(self) -> float:
         return self.get_clock().now().nanoseconds * 1e-9
@@ -203,7 +332,7 @@ class RobotController(Node):
         if problem:
             self.warn(problem.reason)
             return False
-        if not self.connected() or not self.estop_synced():
+        if not self.connected():
             return False
         if stamp >= self.next_due_stamp - STAMP_EPSILON_S:
             self.acted_stamp = stamp
@@ -225,31 +354,6 @@ class RobotController(Node):
         self.matched = known > 0 and matched >= known
         return matched >= known
 
-    def estop_synced(self) -> bool:
-        """Whether this node has had the chance to receive the estop state its peers hold.
-
-        The graph must look settled for :data:`ESTOP_SYNC_GRACE_S`, without a change: every other robot
-        or adversary node known has a latched ``/swarm/estop`` publisher in the graph, this node's
-        latched subscription has matched every latched one, and every such peer's ``/swarm/policies``
-        record has arrived (so a peer on another task is refused before this robot first moves).
-        Checked until it first holds.
-        """
-        if self._estop_synced:
-            return True
-        now = time.monotonic()
-        latched = sorted(f'{info.node_namespace.rstrip("/")}/{info.node_name}'
-                         for info in self.get_publishers_info_by_topic(rc.ESTOP_TOPIC)
-                         if info.qos_profile.durability == rc.LATCHED_QOS.durability)
-        peers = sorted(f'{ns.rstrip("/")}/{name}' for name, ns in self.get_node_names_and_namespaces()
-                       if name in ('robot', 'adversary'))
-        settled = (self.estop_subs[1].get_publisher_count() >= len(latched) and set(peers) <= set(latched)
-                   and set(peers) <= self.peer_policies | {self.get_fully_qualified_name()})
-        if not settled or (latched, peers) != self._estop_graph or self._estop_settled_at is None:
-            self._estop_graph, self._estop_settled_at = (latched, peers), (now if settled else None)
-            return False
-        self._estop_synced = now - self._estop_settled_at >= ESTOP_SYNC_GRACE_S
-        return self._estop_synced
-
     def usable_poses(self, current: tuple[np.ndarray | None, str | None] | None = None) -> np.ndarray | None:
         """The swarm's poses (N, 3) if this robot may move now; otherwise it stops, says why, and gets None.
 
@@ -258,6 +362,8 @@ class RobotController(Node):
         poses, problem = current if current is not None else self.guard.current(self.now_s())
         if self.refused:
             problem = self.refused
+        elif self.contested:
+            problem = f'another publisher of {self.cmd_topic} ({self.contested})'
         elif self.estop:
             problem = 'emergency stop (/swarm/estop)'
         if problem:
@@ -321,22 +427,15 @@ class RobotController(Node):
             self.stop(problem or 'no new pose message within a control period')
 
     def _on_peer_policy(self, msg: String) -> None:
-        """A peer's policy record: one trained on another task (another policy set) stops this robot for good."""
+        """A record on ``/swarm/policies``; judged against the graph at the next check."""
         try:
-            record = json.loads(msg.data)
-            node, task = str(record['node']), dict(record['task_config'])
-        except (ValueError, KeyError, TypeError):
-            self.warn(f'robot {self.robot_id}: ignoring a malformed {rc.POLICIES_TOPIC} record')
+            record = parse_record(msg.data)
+        except ValueError as error:
+            self.warn(f'robot {self.robot_id}: ignoring a malformed {rc.POLICIES_TOPIC} record: {error}')
             return
-        if node == self.get_fully_qualified_name():
-            return
-        self.peer_policies.add(node)
-        problem = task_mismatch(self.policy.metadata['task_config'], task)
-        if problem and not self.refused:
-            self.refused = (f'refusing to drive: {node} runs {record.get("folder")}, trained on another task than '
-                            f'this robot\'s {self.policy.folder} ({problem}); use one policy_set for the whole swarm')
-            self.get_logger().error(self.refused)
-            self.stop(self.refused)
+        if record.instance != self.record.instance:
+            self.records.add(record)
+            self.graph_changed = True
 
     def _on_estop(self, msg: Bool) -> None:
         """A change is acted on at once and republished latched for the rest of the graph (see above)."""
@@ -346,6 +445,7 @@ class RobotController(Node):
                                    + ('' if engaged else ' (an explicit false on /swarm/estop)'))
             self.estop = engaged
             self.estop_pub.publish(Bool(data=engaged))
+            self._publish_record(estop=engaged)
         if self.estop:
             self.stop('emergency stop (/swarm/estop)')
 

@@ -135,7 +135,8 @@ def dump_parameters(config: dict) -> str:
 def plan(config: dict, ready_gate: bool = False) -> list[ProcessSpec]:
     """The processes to start for a parsed swarm YAML. Raises ``ValueError`` on a bad layout.
 
-    ``ready_gate``: the sim waits for ``/swarm/ready`` (published by the launcher) to start.
+    ``ready_gate``: the sim waits for ``/swarm/ready`` (published by the launcher) to start, and
+    so does every robot and the adversary before it first drives (with or without the sim).
     """
     shared = section(config, '/**')
     launch = section(config, LAUNCH_SECTION)
@@ -159,18 +160,19 @@ def plan(config: dict, ready_gate: bool = False) -> list[ProcessSpec]:
         sim_parameters = {'use_sim_time': False, 'wait_for_ready': ready_gate}
         specs.append(ProcessSpec('sim', 'epuck_sim', 'sim', parameters=sim_parameters, nodes=['/sim']))
     specs.append(ProcessSpec('mocap_bridge', 'ami_swarm', 'mocap_bridge', nodes=['/mocap_bridge']))
+    drivers = {'wait_for_ready': ready_gate}  # with or without the sim, no robot drives before the checks are done
     if adversary >= 0:
         specs.append(ProcessSpec(f'adversary_{adversary}', 'ami_swarm', 'adversary', namespace=f'/robot_{adversary}',
-                                 parameters={'robot_id': adversary}, nodes=[f'/robot_{adversary}/adversary']))
+                                 parameters={'robot_id': adversary, **drivers}, nodes=[f'/robot_{adversary}/adversary']))
     victims = [i for i in range(num_robots) if i != adversary]
     for start in range(0, len(victims), per_process):
         group = victims[start:start + per_process]
         if per_process == 1:
             specs.append(ProcessSpec(f'robot_{group[0]}', 'ami_swarm', 'robot', namespace=f'/robot_{group[0]}',
-                                     parameters={'robot_id': group[0]}, nodes=[f'/robot_{group[0]}/robot']))
+                                     parameters={'robot_id': group[0], **drivers}, nodes=[f'/robot_{group[0]}/robot']))
         else:
             host = f'robots_{start // per_process}'
-            specs.append(ProcessSpec(host, 'ami_swarm', 'robots', parameters={'robot_ids': group},
+            specs.append(ProcessSpec(host, 'ami_swarm', 'robots', parameters={'robot_ids': group, **drivers},
                                      remaps=[f'robots:__node:={host}'],
                                      nodes=[f'/{host}'] + [f'/robot_{i}/robot' for i in group]))
     return specs

@@ -209,6 +209,87 @@ def twist_cdr(linear_mps: float, angular_radps: float) -> bytes:
     return _TWIST_CDR.pack(_CDR_LE + b'\x00\x00', linear_mps, 0.0, 0.0, 0.0, 0.0, angular_radps)
 
 
+def node_name_of(info) -> str:
+    """Fully qualified node name of a ``TopicEndpointInfo`` (from ``get_publishers_info_by_topic``)."""
+    return f'{info.node_namespace.rstrip("/")}/{info.node_name}'
+
+
+LAUNCHER_NODES = ('/launch_swarm', '/swarm_ready')
+"""The nodes whose ``/swarm/ready`` counts: ``launch_swarm``, and its gate under ``ros2 launch``."""
+LAUNCHER_ROLE = 'the launcher (/launch_swarm or /swarm_ready)'
+
+
+def is_launcher(node: Node, name: str) -> bool:
+    return name in LAUNCHER_NODES
+
+
+def is_sim(node: Node, name: str) -> bool:
+    """Whether ``name`` is the simulator: the node that publishes the ground truth."""
+    return name in {node_name_of(info) for info in node.get_publishers_info_by_topic(GROUND_TRUTH_TOPIC)}
+
+
+class BackedLatch:
+    """A latched topic with one rightful publisher, whose samples count only where the graph backs them.
+
+    ROS 2 without DDS security authenticates nobody and rclpy's message info names no publisher,
+    so the graph is asked instead: a sample is taken (``on_value(msg)``) only while ``topic`` has
+    exactly one publisher and ``backs(node, fully qualified name)`` says that node plays the role
+    (e.g. "it also publishes the ground truth"), and only if every writer ever matched since the
+    subscription was made is still there. Any other publisher is logged by name (a forged or stray
+    record) and its samples are dropped; once it has left, the subscription is made afresh, so the
+    rightful publisher's latched sample arrives again. A sample is judged every ``check_s``
+    [s, steady], after the executor has run the subscription's matched events.
+    """
+
+    def __init__(self, node: Node, msg_type, topic: str, backs: Callable[[Node, str], bool], role: str,
+                 on_value: Callable, check_s: float = 0.2) -> None:
+        from rclpy.clock import Clock, ClockType
+
+        self.node, self.msg_type, self.topic, self.backs, self.role, self.on_value = (
+            node, msg_type, topic, backs, role, on_value)
+        self.matched_ever = 0
+        self.pending = None
+        self.suspect = False
+        self.logged: set[str] = set()
+        self.sub = self._subscribe()
+        self.timer = node.create_timer(check_s, self.check, clock=Clock(clock_type=ClockType.STEADY_TIME))
+
+    def _subscribe(self):
+        self.matched_ever, self.pending = 0, None
+        callbacks = SubscriptionEventCallbacks(incompatible_qos=qos_reporter(self.node, self.topic),
+                                               matched=self._on_matched)
+        return self.node.create_subscription(self.msg_type, self.topic, self._on_sample, LATCHED_QOS,
+                                             event_callbacks=callbacks)
+
+    def _on_matched(self, status) -> None:
+        self.matched_ever = max(self.matched_ever, int(status.total_count))
+
+    def _on_sample(self, msg) -> None:
+        self.pending = msg  # judged by the next check, after the executor has run the matched events
+
+    def check(self) -> None:
+        names = [node_name_of(info) for info in self.node.get_publishers_info_by_topic(self.topic)]
+        strangers = [name for name in names if not self.backs(self.node, name)]
+        if len(names) > 1 or strangers:
+            self.pending, self.suspect = None, True
+            report = ', '.join(sorted(set(strangers or names)))
+            if report not in self.logged:
+                self.logged.add(report)
+                self.node.get_logger().error(
+                    f'{self.topic}: ignoring what {report} publish{"es" if len(set(strangers or names)) == 1 else ""} '
+                    f'there: only {self.role} may, and the graph does not back it (without DDS security anyone can '
+                    'publish; see the README\'s threat model)')
+            return
+        if self.suspect or (names and self.matched_ever > len(names)):
+            self.suspect = False
+            self.node.destroy_subscription(self.sub)
+            self.sub = self._subscribe()
+            return
+        if self.pending is not None:
+            msg, self.pending = self.pending, None
+            self.on_value(msg)
+
+
 class ThrottledWarnings:
     """Warn at most once per ``period_s`` per kind of message (the text with its numbers removed).
 

@@ -114,7 +114,7 @@ class SimNode(Node):
         self.mode_pub = rc.publisher(self, String, rc.SIM_MODE_TOPIC, rc.LATCHED_QOS)
         self.mode_pub.publish(String(data=self.mode))
         self.graph_ready = not self.wait_for_ready
-        self.ready_sub = rc.subscription(self, Bool, rc.READY_TOPIC, self._on_ready, rc.LATCHED_QOS)
+        self.ready_latch = rc.BackedLatch(self, Bool, rc.READY_TOPIC, rc.is_launcher, rc.LAUNCHER_ROLE, self._on_ready)
         self.cmd_subs = [
             rc.subscription(self, Twist, rc.cmd_vel_topic(i), lambda msg, i=i: self._on_cmd(i, msg), rc.CMD_VEL_QOS)
             for i in range(self.num_robots)
@@ -143,6 +143,8 @@ class SimNode(Node):
         self.published_wall = time.monotonic()
 
     def _on_ready(self, msg: Bool) -> None:
+        if msg.data and not self.graph_ready:
+            self.get_logger().info(f'{rc.READY_TOPIC} from the launcher: the episode starts')
         self.graph_ready = self.graph_ready or msg.data
 
     def _on_cmd(self, robot_id: int, msg: Twist) -> None:
