@@ -149,7 +149,8 @@ def test_sim_halts_a_killed_robot(artifacts, tmp_path):
         started.append(start('epuck_sim', 'sim', ['-p', f'num_robots:={N}', '-p', 'mode:=realtime',
                                                   '-p', 'cmd_timeout_s:=0.3'], 66, log=tmp_path / 'sim.log'))
         robot = start('ami_swarm', 'robot', ['-p', f'policy:={victim}', '-p', f'num_robots:={N}', '-p', 'robot_id:=1',
-                                            '-p', 'use_sim_time:=true', '-p', 'wait_for_swarm:=false'], 66, log=tmp_path / 'robot.log')
+                                            '-p', 'use_sim_time:=true', '-p', 'wait_for_swarm:=false'], 66,
+                      log=tmp_path / 'robot.log')
         started.append(robot)
         spin_until(executor, lambda: node.count_publishers(rc.cmd_vel_topic(1)) == 1 and halted, 60, 'the graph')
         commands = []

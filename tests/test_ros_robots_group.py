@@ -46,7 +46,8 @@ def artifacts(tmp_path_factory):
 def group(artifacts, request):
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     rclpy.init(domain_id=DOMAIN, args=['--ros-args', '-p', f'robot_ids:={IDS}', '-p', f'num_robots:={N}',
-                                       '-p', f'policy:={artifacts[0]}', '-p', 'claim_check_s:=0.0', '-p', 'wait_for_swarm:=false',
+                                       '-p', f'policy:={artifacts[0]}', '-p', 'claim_check_s:=0.0',
+                                       '-p', 'wait_for_swarm:=false',
                                        '-p', f'use_sim_time:={str(request.param).lower()}'])
     host = RobotGroup()
     executor = rc.make_executor('single')  # spun while waiting: the peers' /swarm/policies records are callbacks

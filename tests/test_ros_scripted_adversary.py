@@ -49,7 +49,9 @@ def test_a_scripted_adversary_node_drives_and_obeys_the_estop(tmp_path):
         node.create_timer(0.1, publish_poses)
         executor = SingleThreadedExecutor()
         executor.add_node(node)
-        started.append(start('ami_swarm', 'adversary', ['-p', 'method:=flee', '-p', f'num_robots:={N}', '-p', 'wait_for_swarm:=false'], DOMAIN, log=log))
+        lone = ['-p', 'wait_for_swarm:=false']
+        started.append(start('ami_swarm', 'adversary', ['-p', 'method:=flee', '-p', f'num_robots:={N}', *lone], DOMAIN,
+                             log=log))
         spin_until(executor, lambda: any(v > 0 for v, _ in commands), 60, 'the flee adversary driving')
         assert all(abs(v) <= EPUCK2.max_linear_speed_mps + 1e-9 for v, _ in commands)
         spin_until(executor, lambda: metadata, 10, 'the policy metadata')

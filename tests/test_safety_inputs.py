@@ -56,7 +56,8 @@ def test_a_params_file_typo_is_reported_by_the_running_node(artifacts, tmp_path)
     log = tmp_path / 'robot.log'
     warning = "parameter 'pose_timout_s' was given to /robot"
     with ros_context(105), processes() as started:
-        proc = start('ami_swarm', 'robot', ['--params-file', str(params), '-p', 'claim_check_s:=0.0', '-p', 'wait_for_swarm:=false'], 105, log=log)
+        proc = start('ami_swarm', 'robot', ['--params-file', str(params), '-p', 'claim_check_s:=0.0',
+                                           '-p', 'wait_for_swarm:=false'], 105, log=log)
         started.append(proc)
         deadline = time.monotonic() + 30
         while warning not in log.read_text() and time.monotonic() < deadline and proc.poll() is None:
@@ -122,7 +123,8 @@ def test_a_wrongly_typed_policy_json_field_is_refused_by_name_everywhere(artifac
     assert len(info.stderr.strip().splitlines()) == 1, info.stderr
     with ros_context(105), processes() as started:
         log = tmp_path / 'node.log'
-        proc = start('ami_swarm', 'robot', ['-p', f'policy:={folder}', '-p', f'num_robots:={N}', '-p', 'wait_for_swarm:=false'], 105, log=log)
+        proc = start('ami_swarm', 'robot', ['-p', f'policy:={folder}', '-p', f'num_robots:={N}',
+                                               '-p', 'wait_for_swarm:=false'], 105, log=log)
         started.append(proc)
         assert wait_exit(proc, 60) == 1
     text = log.read_text()
