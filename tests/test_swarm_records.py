@@ -100,3 +100,15 @@ def test_a_peer_holding_the_estop_is_reported_and_records_survive_a_fresh_subscr
     verdict = records.assess(own, graph(own, record(0), record(2)))
     assert verdict.estop_held_by == [] and verdict.missing_ids == [], 'robot 2 not heard again yet: kept'
     assert records.assess(own, graph(own, record(0))).missing_ids == [2]
+
+
+def test_a_record_in_this_nodes_own_name_counts_only_if_two_nodes_carry_the_name():
+    own, forged = record(1, instance='mine'), record(1, instance='forged')
+    records = SwarmRecords(N)
+    for peer in (record(0), record(2), forged):
+        records.add(peer)
+    view = graph(own, record(0), record(2))
+    verdict = records.assess(own, view)
+    assert verdict.duplicate is None and 'only one of that name' in verdict.unbacked[own.node]
+    twice = GraphView(view.nodes, view.cmd_vel_publishers, view.record_publishers, duplicated=frozenset([own.node]))
+    assert 'also drives robot 1' in records.assess(own, twice).duplicate

@@ -92,8 +92,9 @@ def graph_view(node: Node, num_robots: int) -> GraphView:
     if cached and now - cached[0] < GRAPH_VIEW_TTL_S:
         return cached[1]
     record_infos = node.get_publishers_info_by_topic(rc.POLICIES_TOPIC)
+    names = [f'{ns.rstrip("/")}/{name}' for name, ns in node.get_node_names_and_namespaces()]
     view = GraphView(
-        nodes=frozenset(f'{ns.rstrip("/")}/{name}' for name, ns in node.get_node_names_and_namespaces()),
+        nodes=frozenset(names), duplicated=frozenset(name for name in names if names.count(name) > 1),
         cmd_vel_publishers={i: tuple(rc.node_name_of(info) for info in node.get_publishers_info_by_topic(
             rc.cmd_vel_topic(i))) for i in range(num_robots)},
         record_publishers=tuple(rc.node_name_of(info) for info in record_infos),
@@ -294,7 +295,7 @@ class RobotController(Node):
             self.get_logger().info(f'robot {self.robot_id}: the other publisher of {self.cmd_topic} has gone')
         self.contested = second
         if second:
-            self.stop(f'another publisher of {self.cmd_topic}')
+            self.stop(f'another controller of robot {self.robot_id}')
 
     def _set_refused(self, mismatch: str | None) -> None:
         reason = f'refusing to drive: {mismatch}' if mismatch else None
@@ -363,7 +364,7 @@ class RobotController(Node):
         if self.refused:
             problem = self.refused
         elif self.contested:
-            problem = f'another publisher of {self.cmd_topic} ({self.contested})'
+            problem = f'another controller of robot {self.robot_id} ({self.contested})'
         elif self.estop:
             problem = 'emergency stop (/swarm/estop)'
         if problem:
@@ -433,9 +434,8 @@ class RobotController(Node):
         except ValueError as error:
             self.warn(f'robot {self.robot_id}: ignoring a malformed {rc.POLICIES_TOPIC} record: {error}')
             return
-        if record.instance != self.record.instance:
-            self.records.add(record)
-            self.graph_changed = True
+        self.records.add(record)  # its own too: it replaces a forged record in this node's name after a restart
+        self.graph_changed = True
 
     def _on_estop(self, msg: Bool) -> None:
         """A change is acted on at once and republished latched for the rest of the graph (see above)."""

@@ -89,6 +89,8 @@ class GraphView:
     cmd_vel_publishers: dict[int, tuple[str, ...]]
     record_publishers: tuple[str, ...]
     record_writers: frozenset[bytes] = frozenset()
+    duplicated: frozenset[str] = frozenset()
+    """Node names that more than one node in the graph carries."""
 
     def controllers(self) -> list[str]:
         """Every robot controller node the graph shows (its name is ``robot`` or ``adversary``)."""
@@ -171,6 +173,8 @@ class SwarmRecords:
             if record.instance == own.instance:
                 continue
             problem = backing_problem(record, graph)
+            if not problem and node == own.node and node not in graph.duplicated:
+                problem = f'it names this node, {node}, which is the only one of that name and runs another instance'
             if problem:
                 verdict.unbacked[node] = problem
             else:
