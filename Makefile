@@ -2,7 +2,7 @@
 SHELL := /bin/bash
 RUN := tools/shell
 
-.PHONY: setup demo test lint bench bench-ros bench-train shell
+.PHONY: setup demo test test-load lint bench bench-ros bench-train shell
 
 setup:
 	tools/setup_env.sh
@@ -12,6 +12,9 @@ demo:
 
 test:
 	$(RUN) python -m pytest tests
+
+test-load:  # the suite with two busy processes per core beside it (no safety property may depend on timing)
+	$(RUN) python tools/oversubscribe.py --per-core 2 -- python -m pytest tests
 
 lint:
 	$(RUN) ruff check --select F,E501,B007,B023,UP017 training ros_ws/src tests

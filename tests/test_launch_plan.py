@@ -89,7 +89,7 @@ def run_launch_file(context: dict) -> tuple[list, list]:
     return declared, opaque.kwargs['function'](context)
 
 
-def test_the_launch_file_starts_the_plan_and_shuts_down_when_the_sim_ends(launch_stand_ins, tmp_path):
+def test_the_launch_file_starts_the_plan_and_ends_with_the_episode_and_its_exit_code(launch_stand_ins, tmp_path):
     context = {'config': str(SWARM_YAML), 'keep_alive': 'false', **{name: '' for name in LAUNCH_ARGUMENTS}}
     context['episode_steps'] = '300'
     declared, actions = run_launch_file(context)
@@ -110,12 +110,21 @@ def test_the_launch_file_starts_the_plan_and_shuts_down_when_the_sim_ends(launch
     handlers = [a.args[0] for a in actions if type(a).__name__ == 'RegisterEventHandler']
     targets = [h.kwargs['target_action'] for h in handlers]
     assert sim in targets and gate in targets
-    on_sim = handlers[targets.index(sim)].kwargs['on_exit'][0]
-    assert type(on_sim.kwargs['event']).__name__ == 'Shutdown'
+    on_sim = handlers[targets.index(sim)].kwargs['on_exit']
+    shutdown = on_sim(types.SimpleNamespace(returncode=0), None)
+    assert type(shutdown[0].kwargs['event']).__name__ == 'Shutdown'
+    for code in (1, -9):  # an episode that did not complete: ros2 launch exits 1 (launch turns the exception into it)
+        with pytest.raises(RuntimeError, match=f'the sim exited with code {code}: the episode did not complete'):
+            on_sim(types.SimpleNamespace(returncode=code), None)
+    with pytest.raises(RuntimeError, match='the swarm_ready gate exited with code 1'):
+        handlers[targets.index(gate)].kwargs['on_exit'](types.SimpleNamespace(returncode=1), None)
 
     context['keep_alive'] = 'true'
     _, actions = run_launch_file(context)
-    kept = [a.args[0].kwargs['target_action'].kwargs['executable'] for a in actions
-            if type(a).__name__ == 'RegisterEventHandler']
-    assert kept == ['swarm_ready'], 'keep_alive: the sim ending does not end the launch'
+    kept = {a.args[0].kwargs['target_action'].kwargs['executable']: a.args[0].kwargs['on_exit'] for a in actions
+            if type(a).__name__ == 'RegisterEventHandler'}
+    completed = kept['sim'](types.SimpleNamespace(returncode=0), None)
+    assert completed is None, 'keep_alive: a completed episode does not end the launch'
+    with pytest.raises(RuntimeError):
+        kept['sim'](types.SimpleNamespace(returncode=1), None)
     Path(params_file).unlink()

@@ -108,6 +108,7 @@ def test_launch_swarm_set_with_an_unknown_key_is_an_error_listing_the_valid_keys
     ('action_scaling', {'linear_mps': 'fast'}, "field 'action_scaling'"),
     ('policy_sha256', 12, "field 'policy_sha256' is 12"),
     ('task_config', {'num_robots': 4, 'arena_size_m': -1}, "field 'task_config' is invalid"),
+    ('action_repeat', 1000, "field 'action_repeat' is 1000; it must be an integer in 1..100"),
 ])
 def test_a_wrongly_typed_policy_json_field_is_refused_by_name_everywhere(artifacts, tmp_path, field, value, complaint):
     folder = tmp_path / 'policy'

@@ -51,8 +51,10 @@ def run_sim(tmp_path, answering: list[int], steps: int = 12):
 
 
 def test_a_silent_robot_is_halted_and_the_episode_ends(tmp_path):
+    """The episode goes on without the silent robot to its end, which then says it did not complete (exit 1)."""
     code, stats, log, halted = run_sim(tmp_path, answering=[0, 1])
-    assert code == 0, log
+    assert code == 1, log
+    assert 'the episode did not complete' in log, log
     assert stats['steps'] == 12
     assert stats['halted_ticks'][2] > 0 and stats['halted_ticks'][:2] == [0, 0], stats
     assert [2] in halted, halted

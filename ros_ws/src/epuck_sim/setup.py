@@ -22,7 +22,7 @@ setup(
     entry_points={
         'console_scripts': [
             'scripted_rollout = epuck_sim.scripted_rollout:main',
-            'sim = epuck_sim.sim_node:main',
+            'sim = epuck_sim.entry:sim',
         ],
     },
 )

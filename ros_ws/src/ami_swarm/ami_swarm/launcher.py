@@ -10,9 +10,12 @@ subscribe to those topics too.
 
 Every ``--set`` is checked: a key of ``/launch_swarm`` must be one of its keys, a section must
 match a node of the graph, and once the nodes are up (before ``/swarm/ready``, so before anything
-moves) the key must be a parameter that one of those nodes declares (asked of the nodes
-themselves, ``list_parameters``); otherwise the launcher stops with an error that lists the valid
-keys. Keys from ``--config`` are checked by the nodes, which warn about any they do not declare.
+moves: every robot waits for it, with or without the sim) the key must be a parameter that one of
+those nodes declares (asked of the nodes themselves, ``list_parameters``); otherwise the launcher
+stops with an error that lists the valid keys. The processes a ``--set`` reaches start first, one
+at a time: one that refuses its value (``/sim:mode=fast``) exits before anything else has started,
+and the launcher exits 1. Keys from ``--config`` are checked by the nodes, which warn about any
+they do not declare.
 
 SIGINT and SIGTERM are forwarded as SIGINT to every process (so robots publish their zero
 Twist); whatever is still running after ``--stop-timeout`` seconds is killed. The launcher
@@ -128,11 +131,24 @@ class Swarm:
         self.config, self.specs, self.node = config, specs, node
         self.procs: list[tuple[ProcessSpec, subprocess.Popen]] = []
 
-    def start(self, params_file: str) -> None:
-        for spec in self.specs:
+    def start(self, params_file: str, first: list[ProcessSpec], timeout_s: float) -> tuple[ProcessSpec, int] | None:
+        """Start every process; those of ``first`` (the ones a ``--set`` reaches) one by one before the rest,
+        each until its nodes are in the graph. One of them that exits meanwhile (it refused a value) is
+        returned with its exit code, and nothing else is started."""
+        for spec in [*first, *(spec for spec in self.specs if spec not in first)]:
             proc = subprocess.Popen(command_line(spec, params_file), start_new_session=True, preexec_fn=_die_with_parent)
             self.procs.append((spec, proc))
             self.node.get_logger().info(f'started {spec.label} (pid {proc.pid})')
+            deadline = time.monotonic() + timeout_s
+            while spec in first and proc.poll() is None and time.monotonic() < deadline and not self._up(spec):
+                time.sleep(0.05)
+            if proc.poll() is not None and proc.returncode != 0:
+                return spec, proc.returncode
+        return None
+
+    def _up(self, spec: ProcessSpec) -> bool:
+        present = {f'{ns.rstrip("/")}/{name}' for name, ns in self.node.get_node_names_and_namespaces()}
+        return set(spec.nodes) <= present
 
     def not_ready(self) -> str | None:
         """What is still missing from the graph, or None."""
@@ -261,7 +277,13 @@ def main(argv: list[str] | None = None) -> int:
         params_file = str(Path(tmp) / 'swarm.yaml')
         Path(params_file).write_text(dump_parameters(config))
         try:
-            swarm.start(params_file)
+            first = [spec for spec in specs if any(section_matches(key, n) for key, _, _ in args.set
+                                                   if key != LAUNCH_SECTION for n in spec.nodes)]
+            refused = swarm.start(params_file, first, ready_timeout)
+            if refused is not None:
+                node.get_logger().error(f'{refused[0].label} refused its parameters (exit code {refused[1]}); nothing '
+                                        'else was started')
+                return 1
             ready, deadline = False, time.monotonic() + ready_timeout
             while not stop_requested:
                 ended = swarm.exited()

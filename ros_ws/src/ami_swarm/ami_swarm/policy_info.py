@@ -33,9 +33,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         print(json.dumps(meta, indent=2))
         return 0
-    print(f'{folder}: {meta["role"]} policy, method {meta["method"]}, verified')
+    link = f' (a link to {folder.resolve()})' if folder.is_symlink() else ''
+    print(f'{folder}{link}: {meta["role"]} policy, method {meta["method"]}, verified')
     print(f'  observation spec {meta["obs_spec"]["name"]} v{meta["obs_spec"]["version"]}, obs_dim {meta["obs_dim"]}, '
-          f'{meta["num_robots"]} robots, control period {meta["control_period_s"]} s')
+          f'{meta["num_robots"]} robots, control period {meta["control_period_s"]} s, '
+          f'action_repeat {policy.action_repeat}')
     print(f'  sha256 {policy.sha256}')
     for key in ('git_commit', 'seed', 'exported_at'):
         if key in meta:

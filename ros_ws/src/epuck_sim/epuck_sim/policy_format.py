@@ -88,8 +88,11 @@ def metadata_problem(metadata) -> str | None:
     return None
 
 
+MAX_ACTION_REPEAT = 100
+"""The longest hold of one decision an artifact may ask for [control periods] (10 s at 10 Hz; AMI's H is 10)."""
 OPTIONAL_FIELD_RULES = {
-    'action_repeat': (lambda v: _is_int(v) and v >= 1, 'an integer >= 1 (control periods each action is held)'),
+    'action_repeat': (lambda v: _is_int(v) and 1 <= v <= MAX_ACTION_REPEAT,
+                      f'an integer in 1..{MAX_ACTION_REPEAT} (control periods each action is held)'),
 }
 """Fields an artifact may have, checked when present."""
 

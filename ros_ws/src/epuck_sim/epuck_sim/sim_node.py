@@ -14,7 +14,8 @@ Modes:
   that has not answered a tick within ``lockstep_timeout_s`` (wall time) is named, halted (zero
   velocity, listed on the latched ``/sim/halted_robots``) and no longer waited for, and the
   episode goes on; a halted robot that answers again is waited for again. When every robot is
-  halted the episode ends there and the sim exits with code 1. A lockstep run never hangs.
+  halted the episode ends there. A lockstep run never hangs, and one in which any robot was
+  halted did not complete: the sim exits with code 1 at its end.
 - ``realtime``: the sim steps on a wall-clock timer, ``realtime_substeps`` physics steps per
   control period (ground truth at that rate). A robot's last command is held for
   ``cmd_timeout_s``; after that the robot is halted (zero velocity), as the e-puck's driver
@@ -269,7 +270,9 @@ class SimNode(Node):
                                     'blind, e-stopped or faulted (their logs say why; a robot node without '
                                     'use_sim_time:=true sees the sim\'s poses as stale by years)')
         if self.halted_ticks.any():
-            self.get_logger().error(f'halted for lack of commands (ticks per robot): {self.halted_ticks.tolist()}')
+            self.get_logger().error(f'halted for lack of commands (ticks per robot): {self.halted_ticks.tolist()}; '
+                                    'the episode did not complete as the graph\'s (exit code 1)')
+            self.exit_code = 1
         self._write_outputs()
         self.timer.cancel()
 
