@@ -177,6 +177,78 @@ def test_bag_repair_command_bad_inputs(tmp_path):
     assert (tmp_path / 'junk' / 'junk_0.mcap').read_bytes() == b'not an mcap file at all', 'left untouched'
 
 
+def intact_bag(folder: Path, messages: int = 600) -> Path:
+    """A closed bag of ``messages`` Twists in small chunks (many chunks to damage)."""
+    writer = bag.BagWriter(folder, chunk_size=1024)
+    index = writer.add_topic(twist_topic())
+    for k in range(messages):
+        writer.write(index, serialize_message(rc.twist(k, 0.0)), k + 1, k + 1)
+    writer.close()
+    return bag.storage_files(folder)[0]
+
+
+def test_bag_repair_on_a_full_disk_changes_nothing_and_says_why(tmp_path, monkeypatch, capsys):
+    from ami_swarm.bag_repair import main as repair
+
+    path = intact_bag(tmp_path / 'full')
+    data = path.read_bytes()
+    cut = data[:len(data) // 2]
+    path.write_bytes(cut)
+    metadata = (path.parent / 'metadata.yaml').read_text()
+
+    def no_space(self, *args, **kwargs):
+        raise OSError(28, 'No space left on device')
+
+    monkeypatch.setattr(bag._StorageFile, 'close', no_space)
+    assert repair([str(path.parent)]) == 1
+    err = capsys.readouterr().err
+    assert 'No space left on device; the disk is full); nothing was changed' in err and 'Traceback' not in err, err
+    assert sorted(p.name for p in path.parent.iterdir()) == ['full_0.mcap', 'metadata.yaml'], 'no .repairing left'
+    assert path.read_bytes() == cut and (path.parent / 'metadata.yaml').read_text() == metadata
+    monkeypatch.undo()
+    assert repair([str(path.parent)]) == 0, 'with space again it repairs'
+
+
+@pytest.mark.parametrize('seed', range(8))
+def test_bag_repair_on_flipped_bytes_never_raises_and_never_loses_the_input(tmp_path, seed, capsys):
+    import numpy as np
+
+    from ami_swarm.bag_repair import main as repair
+
+    path = intact_bag(tmp_path / 'flipped')
+    data = bytearray(path.read_bytes())
+    rng = np.random.default_rng(seed)
+    for offset in rng.choice(len(data), size=200, replace=False):
+        data[offset] ^= 0xFF
+    path.write_bytes(bytes(data))
+    code = repair([str(path.parent)])
+    out = capsys.readouterr()
+    assert code in (0, 1) and 'Traceback' not in out.err, out.err
+    kept = [p for p in path.parent.iterdir() if p.suffix in ('.mcap', '.truncated')]
+    assert any(p.read_bytes() == bytes(data) for p in kept), 'the damaged input survives as it was'
+
+
+def test_bag_repair_names_a_corrupt_chunk_in_a_complete_file_and_keeps_the_counts(tmp_path, capsys):
+    from mcap.opcode import Opcode
+
+    from ami_swarm.bag_repair import main as repair
+
+    path = intact_bag(tmp_path / 'chunk')
+    data = bytearray(path.read_bytes())
+    chunks = [k for k in range(8, len(data) - 9) if data[k] == Opcode.CHUNK and data[k - 1] != 0xFF]
+    with open(path, 'rb') as stream:
+        offsets = [index.chunk_start_offset for index in make_reader(stream).get_summary().chunk_indexes]
+    assert len(offsets) > 3 and set(offsets) <= set(chunks)
+    data[offsets[1]] = 0x7F  # an opcode no reader knows: a streaming reader skips the whole chunk
+    path.write_bytes(bytes(data))
+    metadata = (path.parent / 'metadata.yaml').read_text()
+    assert repair([str(path.parent)]) == 1
+    out = capsys.readouterr().out
+    assert re.search(r'chunk_0\.mcap: \d+ of 600 messages unreadable', out) and 'left untouched' in out, out
+    assert 'intact' not in out, out
+    assert path.read_bytes() == bytes(data) and (path.parent / 'metadata.yaml').read_text() == metadata
+
+
 # --- live graph ---------------------------------------------------------------------------------
 
 

@@ -8,6 +8,8 @@ moves; SIGINT makes a running robot publish a zero Twist and exit 0.
 from __future__ import annotations
 
 import signal
+import time
+from pathlib import Path
 
 import pytest
 
@@ -95,3 +97,21 @@ def test_second_claim_fails_and_sigint_publishes_zero(artifacts, tmp_path):
         spin_until(executor, lambda: len(commands) > count, 5, 'the shutdown Twist')
         assert (commands[-1].linear.x, commands[-1].angular.z) == (0.0, 0.0)
         tester.destroy_node()
+
+
+@pytest.mark.parametrize('name', ['robot', 'robots', 'adversary', 'mocap_bridge', 'sim'])
+def test_a_node_interrupted_while_starting_exits_quietly(artifacts, tmp_path, name):
+    """SIGINT while the node still imports (torch, PyBullet, rclpy): one line, no traceback, 130 (or the signal
+    itself, when it came before Python's handler)."""
+    log = tmp_path / f'{name}.log'
+    package = 'epuck_sim' if name == 'sim' else 'ami_swarm'
+    proc = start(package, name, ['-p', f'num_robots:={N}'], 64, log=log)
+    maps = Path(f'/proc/{proc.pid}/maps')
+    deadline = time.monotonic() + 30
+    while proc.poll() is None and time.monotonic() < deadline and '_multiarray_umath' not in maps.read_text():
+        time.sleep(0.005)  # polling a condition: numpy's extension is loaded, the node's imports are under way
+    proc.send_signal(signal.SIGINT)
+    code = wait_exit(proc, 30)
+    text = log.read_text()
+    assert code in (130, -signal.SIGINT, 0), text
+    assert 'Traceback' not in text and 'KeyboardInterrupt' not in text, text

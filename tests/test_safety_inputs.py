@@ -101,6 +101,17 @@ def test_launch_swarm_set_with_an_unknown_key_is_an_error_listing_the_valid_keys
     assert result.returncode == 0, result.stdout + result.stderr
 
 
+def test_launch_swarm_set_with_a_value_a_node_refuses_stops_before_anything_else_starts(artifacts, tmp_path):
+    result = run_launcher(launch_config(tmp_path, *artifacts), 107, '--set', '/sim:mode=fast')
+    output = result.stdout + result.stderr
+    assert result.returncode == 1, output
+    assert "parameter mode='fast' is invalid: must be one of ['lockstep', 'realtime']" in output, output
+    assert 'sim refused its parameters (exit code 1); nothing else was started' in output, output
+    started = [line for line in output.splitlines() if 'started ' in line and '(pid' in line]
+    assert len(started) == 1 and 'started sim' in started[0], started
+    assert 'Traceback' not in output and 'KeyboardInterrupt' not in output, output
+
+
 @pytest.mark.parametrize(('field', 'value', 'complaint'), [
     ('num_robots', 'ten', "field 'num_robots' is 'ten'; it must be an integer >= 2"),
     ('control_period_s', None, "field 'control_period_s' is None; it must be a positive finite number"),

@@ -98,7 +98,8 @@ class FullDisk:
 
 def test_a_full_disk_stops_the_recording_cleanly_and_bag_repair_recovers_it(tmp_path, monkeypatch):
     folder = tmp_path / 'bag'
-    monkeypatch.setattr(bag, 'open', lambda path, mode: FullDisk(open(path, mode), room=20_000), raising=False)
+    monkeypatch.setattr(bag, 'open', lambda path, mode: FullDisk(open(path, mode), room=20_000) if 'r' not in mode
+                        else open(path, mode), raising=False)
     with ros_context(DOMAIN):
         recorder = recorder_node(folder, topics=['/chatter'], chunk_size_bytes=2048, flush_period_s=0.05)
         talker_node = rclpy.create_node('talker')
@@ -127,4 +128,4 @@ def test_a_full_disk_stops_the_recording_cleanly_and_bag_repair_recovers_it(tmp_
     report = bag.repair_bag(folder)
     assert report.ok, report.lines
     recovered = rosbags_counts(folder)['/chatter']
-    assert 0 < recovered <= stats['/chatter']['written']
+    assert recovered == stats['/chatter']['written'], 'written counts what reached the disk, not the lost open chunk'

@@ -17,6 +17,7 @@ rewritten whenever a file is opened or closed, so a killed recording can be repa
 from __future__ import annotations
 
 import contextlib
+import errno
 
 import json
 import os
@@ -29,7 +30,7 @@ from pathlib import Path
 import yaml
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Footer, Header, Message, Metadata, Schema
+from mcap.records import Channel, Footer, Header, Message, Metadata, Schema, Statistics
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -453,6 +454,13 @@ class FileContents:
     messages: list[Message] = field(default_factory=list)
     metadata: list[Metadata] = field(default_factory=list)
     problem: str = ''
+    announced_messages: int | None = None
+    """The message count of the file's own summary (Statistics record), if it has one."""
+
+    @property
+    def lost_messages(self) -> int:
+        """Messages the summary announces that could not be read (a corrupt chunk skipped by the reader)."""
+        return max((self.announced_messages or 0) - len(self.messages), 0)
 
 
 def read_storage_file(path: Path) -> FileContents:
@@ -469,15 +477,21 @@ def read_storage_file(path: Path) -> FileContents:
                     contents.messages.append(record)
                 elif isinstance(record, Metadata):
                     contents.metadata.append(record)
+                elif isinstance(record, Statistics):
+                    contents.announced_messages = record.message_count
                 elif isinstance(record, Footer):
                     contents.intact = True
                 elif isinstance(record, Header) and record.profile != 'ros2':
                     contents.problem = f'profile {record.profile!r}, not ros2'
-    except (McapError, ValueError, struct.error, EOFError, KeyError, OSError) as error:
+    except Exception as error:  # noqa: BLE001 - corrupt bytes fail the parser in many ways (OverflowError, zstd...)
         if not contents.problem:
             contents.problem = f'{type(error).__name__}: {error}'.rstrip(': ')
     if not contents.intact and not contents.problem:
         contents.problem = 'no footer (truncated)'
+    if contents.intact and contents.lost_messages:
+        contents.intact = False
+        contents.problem = (f'{contents.lost_messages} of {contents.announced_messages} messages unreadable '
+                            '(a corrupt chunk inside a complete file)')
     return contents
 
 
@@ -501,9 +515,25 @@ def _topics_from_channels(files: list[FileContents]) -> dict[str, Topic]:
 
 def _rewrite(contents: FileContents, topics: dict[str, Topic], stats: FileStats, episode: dict[str, str] | None,
              metadata: Callable[[bool], dict]) -> None:
-    """Write the readable records of ``contents`` to a fresh file, keep the original as ``<name>.truncated``."""
+    """Write the readable records of ``contents`` to a fresh file, keep the original as ``<name>.truncated``.
+
+    On a write error (a full disk) the half-written file is removed, the original is left as it
+    was, and :class:`BagError` says so.
+    """
+    tmp = contents.path.with_name(contents.path.name + '.repairing')
+    try:
+        _write_repaired(contents, topics, episode, metadata, tmp)
+    except OSError as error:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise BagError(f'cannot write the repaired {contents.path.name} ({error.strerror or error}'
+                       f'{"; the disk is full" if error.errno == errno.ENOSPC else ""}); nothing was changed: '
+                       'free some space and run bag_repair again') from None
+
+
+def _write_repaired(contents: FileContents, topics: dict[str, Topic], episode: dict[str, str] | None,
+                    metadata: Callable[[bool], dict], tmp: Path) -> None:
     path = contents.path
-    tmp = path.with_name(path.name + '.repairing')
     if tmp.exists():
         tmp.unlink()
     order = [topics[c.topic] for c in contents.channels.values() if c.topic in topics]
@@ -582,7 +612,14 @@ def repair_bag(path: Path) -> RepairReport:
 
     episode = _recover_episode(readable, old_metadata, topics)
     custom = {EPISODE_RECORD: json.dumps(episode, sort_keys=True)} if episode else {}
+    damaged = [contents for contents in readable if contents.announced_messages and contents.lost_messages]
+    for contents in damaged:
+        report.ok = False
+        report.lines.append(f'{contents.path.name}: {contents.problem}; left untouched (a rewrite would drop them '
+                            'for good; an indexed reader may still read the other chunks)')
     for contents, stats in zip(readable, files, strict=True):
+        if contents in damaged:
+            continue
         if contents.intact:
             report.lines.append(f'{contents.path.name}: intact, {stats.message_count} messages')
             continue
@@ -590,7 +627,17 @@ def repair_bag(path: Path) -> RepairReport:
                  lambda opening: bag_metadata(topics.values(), files, custom, opening=opening))
         report.lines.append(f'{contents.path.name}: {contents.problem}; recovered {stats.message_count} messages '
                             f'(original kept as {contents.path.name}.truncated)')
-    write_metadata_yaml(folder, bag_metadata(topics.values(), files, custom))
+    if damaged and old_metadata is not None:
+        report.lines.append(f'{METADATA_FILE}: kept as it was (it counts the messages the damaged files should hold)')
+        report.message_count = sum(f.message_count for f in files)
+        return report
+    try:
+        write_metadata_yaml(folder, bag_metadata(topics.values(), files, custom))
+    except OSError as error:
+        with contextlib.suppress(OSError):
+            (folder / (METADATA_FILE + '.tmp')).unlink()
+        raise BagError(f'cannot write {METADATA_FILE} ({error.strerror or error}); the .mcap files are repaired, '
+                       'run bag_repair again once there is space') from None
     report.message_count = sum(f.message_count for f in files)
     report.lines.append(f'{METADATA_FILE}: {len(topics)} topics, {report.message_count} messages in {len(files)} files')
     return report

@@ -32,7 +32,8 @@ shutdown and written to ``<bag_path>/recorder_stats.json``.
 SIGINT or SIGTERM closes the bag; after SIGKILL run ``ros2 run ami_swarm bag_repair <bag_path>``
 (the open chunk is written at least every ``flush_period_s``). A write error (a full disk)
 stops the recording with one error line that says so and how to recover: the file is closed as
-it is, the stats are written if the disk takes them, and the process exits with code 1; the bag
+it is, ``written`` is recounted from what the files hold (the open chunk never reached the
+disk), the stats are written if the disk takes them, and the process exits with code 1; the bag
 is then recovered by ``bag_repair``.
 """
 
@@ -295,6 +296,7 @@ class Recorder(Node):
         writer, self.writer = self.writer, None
         if self.storage_failed or not self._storing(writer.close):
             writer.abort()
+            self._count_what_reached_the_disk()
         summary = {topic: {k: v for k, v in asdict(s).items() if k != 'last_sequence'} for topic, s in self.stats.items()}
         try:
             (self.bag_path / STATS_FILE).write_text(json.dumps(summary, indent=2, sort_keys=True), encoding='utf-8')
@@ -308,6 +310,18 @@ class Recorder(Node):
         (self.get_logger().warn if lost else self.get_logger().info)(
             f'closed {self.bag_path}: {total} messages on {len(self.stats)} topics'
             + (f'; messages lost on the wire: {lost}' if lost else ''))
+
+    def _count_what_reached_the_disk(self) -> None:
+        """After a write error, ``written`` counts what the bag's files hold (the open chunk never reached the disk)."""
+        on_disk: dict[str, int] = {}
+        for path in bag.storage_files(self.bag_path):
+            contents = bag.read_storage_file(path)
+            topics = {channel.id: channel.topic for channel in contents.channels.values()}
+            for message in contents.messages:
+                topic = topics.get(message.channel_id)
+                on_disk[topic] = on_disk.get(topic, 0) + 1
+        for topic, stats in self.stats.items():
+            stats.written = on_disk.get(topic, 0)
 
     def destroy_node(self) -> None:
         self.close()

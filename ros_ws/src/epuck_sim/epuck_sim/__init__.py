@@ -1,20 +1,21 @@
 """PyBullet e-puck2 swarm simulator and the rendezvous task (no ROS imports in the core).
 
-``RendezvousEnv`` is imported on first use, so that code which only needs the task, the robot
+Every name here is imported on first use, so that code which only needs the task, the robot
 model or the policy format (the ROS nodes, ``policy_info``) does not load PyBullet (and print
-its build banner).
+its build banner), and the console entry points (:mod:`epuck_sim.entry`) start with nothing
+loaded.
 """
 
-from epuck_sim.robot import EPUCK2, RobotSpec
-from epuck_sim.task import OBS_SPEC_NAME, OBS_SPEC_VERSION, TaskConfig, observe
+import importlib
 
-__all__ = ['EPUCK2', 'OBS_SPEC_NAME', 'OBS_SPEC_VERSION', 'RendezvousEnv', 'RobotSpec', 'TaskConfig', 'observe']
+_EXPORTS = {'EPUCK2': 'epuck_sim.robot', 'RobotSpec': 'epuck_sim.robot', 'OBS_SPEC_NAME': 'epuck_sim.task',
+            'OBS_SPEC_VERSION': 'epuck_sim.task', 'TaskConfig': 'epuck_sim.task', 'observe': 'epuck_sim.task',
+            'RendezvousEnv': 'epuck_sim.env'}
+__all__ = sorted(_EXPORTS)
 __version__ = '0.1.0'
 
 
 def __getattr__(name: str):
-    if name == 'RendezvousEnv':
-        from epuck_sim.env import RendezvousEnv
-
-        return RendezvousEnv
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(_EXPORTS[name]), name)
     raise AttributeError(f'module {__name__!r} has no attribute {name!r}')
