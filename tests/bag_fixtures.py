@@ -184,12 +184,14 @@ class EpisodeSpec:
     """Control step at which the bag goes on in a second file."""
     chunk_size: int = 1 << 20
     """MCAP chunk size [bytes] (small: many chunks, as a recorder that flushes often)."""
+    method: str = 'scripted_centroid'
+    """The adversary's method in the episode record."""
 
 
 def episode_facts(spec: EpisodeSpec, config: TaskConfig) -> dict[str, str]:
     """The ``ami_swarm.episode`` metadata map (string to string)."""
     adversary = -1 if spec.adversary_id is None else spec.adversary_id
-    return {'num_robots': str(spec.num_robots), 'adversary_id': str(adversary), 'method': 'scripted_centroid',
+    return {'num_robots': str(spec.num_robots), 'adversary_id': str(adversary), 'method': spec.method,
             'seed': str(spec.seed), 'arena_size_m': str(config.arena_size_m), 'robot_radius_m': str(EPUCK2.body_radius_m),
             'control_period_s': str(config.control_period_s), 'policies': json.dumps({'victim': 'scripted'}),
             'config': json.dumps(config.to_dict())}

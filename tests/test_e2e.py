@@ -101,11 +101,12 @@ def test_bag_holds_every_topic_and_matches_the_summary(demo_run, label):
 def test_recording_is_named_by_run_and_its_document_has_the_demo_numbers(demo_run, label):
     _, text, out = demo_run
     entities, _ = read_rrd(out / label / 'episode.rrd')
-    method = {'attack': 'attack ami', 'scripted': 'attack flee', 'clean': 'clean'}[label]
-    assert entities['/__properties'].static['RecordingInfo:name'] == [f'ami-swarm {method} seed 20000']
+    method = {'attack': 'attack ami', 'scripted': 'scripted flee', 'clean': 'clean'}[label]
+    assert entities['/__properties'].static['RecordingInfo:name'] == [f'ami-swarm {method} seed 20000, global set']
     document = entities['/episode'].static['TextDocument:text'][0]
     reward, distance, lured = summary_rows(text)[label]
-    assert f'| {reward:.4f} | {distance:.3f} | {int(lured)} / 9 |' in document, document
+    row = f'| {reward:.4f} | {distance:.3f} |' + ('' if label == 'clean' else f' {int(lured)} / 9 |')
+    assert row in document, document
 
 
 @pytest.mark.parametrize('label', ['attack', 'clean'])
@@ -113,10 +114,10 @@ def test_recording_replays_the_episode(demo_run, label):
     """The demo's .rrd holds every robot over the whole episode on sim time, red adversary only in the attack."""
     _, _, out = demo_run
     entities, views = read_rrd(out / label / 'episode.rrd')
-    robots = entities['/world/robots']
-    assert len(set(robots.times)) == STEPS + 1  # a tick may be published twice (before the start, resends)
-    assert robots.times[0] == 0 and robots.times[-1] == pytest.approx(STEPS * 0.1e9, abs=1e6)
-    assert all(len(row) == NUM_ROBOTS for row in robots.rows['Points2D:positions'])
+    for i in range(NUM_ROBOTS):
+        robot = entities[f'/world/robots/robot_{i}']
+        assert len(set(robot.times)) == STEPS + 1  # a tick may be published twice (before the start, resends)
+        assert robot.times[0] == 0 and robot.times[-1] == pytest.approx(STEPS * 0.1e9, abs=1e6)
     for name in ('/metrics/mean_pairwise_distance/victims', '/commands/linear/robot_0'):
         assert name in entities, sorted(entities)
     assert views

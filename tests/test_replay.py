@@ -66,11 +66,12 @@ def test_recording_holds_the_arena_robots_metrics_and_events(converted):
     assert (summary.num_robots, summary.adversary_id, summary.pose_source) == (10, 0, '/sim/ground_truth')
     assert summary.start_s == 0.0 and summary.end_s == pytest.approx(spec.steps * 0.1)
     victims = range(1, 10)
-    expected = {'/world', '/world/walls', '/world/robots', '/world/headings', '/world/trails', '/world/tracked',
+    expected = {'/world', '/world/walls', '/world/trails', '/world/tracked', '/legend',
                 '/episode', '/metrics/mean_pairwise_distance/all', '/metrics/mean_pairwise_distance/victims',
                 '/metrics/lured_victims', '/metrics/tracked_robots', '/events/tracking', '/events/estop',
                 '/events/rosout', '/events/sim'}
     expected |= {f'/world/commands/robot_{i}' for i in range(10)}
+    expected |= {f'/world/robots/robot_{i}{part}' for i in range(10) for part in ('', '/heading')}
     expected |= {f'/commands/{kind}/robot_{i}' for kind in ('linear', 'angular') for i in range(10)}
     expected |= {f'/metrics/{kind}/robot_{i}' for kind in ('to_adversary', 'to_centroid') for i in victims}
     assert expected <= set(entities)
@@ -80,23 +81,24 @@ def test_recording_holds_the_arena_robots_metrics_and_events(converted):
             "Victim distance to the victims' centroid [m]", 'Commanded linear velocity [m/s]'} <= views
 
     # Time range on sim_time: poses at every control step 0..steps, commands at 0..steps-1.
-    robots = entities['/world/robots']
-    assert robots.times == [k * 100_000_000 for k in range(spec.steps + 1)]
+    robots = [entities[f'/world/robots/robot_{i}'] for i in range(10)]
+    assert all(robot.times == [k * 100_000_000 for k in range(spec.steps + 1)] for robot in robots)
     assert entities['/commands/linear/robot_4'].times == [k * 100_000_000 for k in range(spec.steps)]
     all_times = [t for e in entities.values() for t in e.times]
     assert (min(all_times), max(all_times)) == (0, spec.steps * 100_000_000)
 
     # Robots: discs of the e-puck2's radius at the simulated positions, ids as class ids.
     poses, commands, config = simulate(spec)
-    assert robots.static['Points2D:radii'] == [pytest.approx(EPUCK2.body_radius_m)]
-    np.testing.assert_allclose(np.array(robots.rows['Points2D:positions']), poses[..., :2], atol=1e-6)
-    assert robots.rows['Points2D:class_ids'][0] == list(range(10))
+    assert all(robot.static['Points2D:radii'] == [pytest.approx(EPUCK2.body_radius_m)] for robot in robots)
+    for i, robot in enumerate(robots):
+        np.testing.assert_allclose(np.array(robot.rows['Points2D:positions'])[:, 0], poses[:, i, :2], atol=1e-6)
+        assert robot.static['Points2D:class_ids'] == [i], 'one entity per robot, its id as its class'
     classes = entities['/world'].static['AnnotationContext:context'][0]
     colors = {c['class_id']: c['class_description']['info']['color'] for c in classes}
     assert colors[0] == int.from_bytes(bytes([*replay.ADVERSARY_COLOR, 255]), 'big')
     assert all(colors[i] != colors[0] for i in victims)
-    heading = np.array(entities['/world/headings'].rows['Arrows2D:vectors'])
-    np.testing.assert_allclose(np.arctan2(heading[..., 1], heading[..., 0]), poses[..., 2], atol=1e-4)
+    heading = np.array(entities['/world/robots/robot_4/heading'].rows['Arrows2D:vectors'])[:, 0]
+    np.testing.assert_allclose(np.arctan2(heading[..., 1], heading[..., 0]), poses[:, 4, 2], atol=1e-4)
     assert len(entities['/world/walls'].static['Boxes2D:centers']) == 4
 
     # Metrics are the task module's own functions of the ground truth.
@@ -174,18 +176,21 @@ def test_without_ground_truth_the_robots_come_from_the_tracked_poses(tmp_path):
     summary = replay.convert(write_episode_bag(tmp_path / 'tracked', spec), tmp_path / 'tracked.rrd')
     assert summary.ok and summary.pose_source == '/robot_<i>/pose'
     entities, _ = read_rrd(tmp_path / 'tracked.rrd')
-    assert [len(row) for row in entities['/world/robots'].rows['Points2D:positions']][9:19] == [10, 9, 9, 9, 9, 9, 9,
-                                                                                                  9, 9, 10]
+    robot_3 = entities['/world/robots/robot_3']
+    dropout = [k * 100_000_000 for k in range(10, 18)]
+    assert len(robot_3.times) == 21 - 8 and not set(dropout) & set(robot_3.times), 'absent while not tracked'
+    assert len(entities['/world/robots/robot_4'].times) == 21
     assert '/world/tracked' not in entities
     assert 'robot 3: tracking dropout' in texts(entities['/events/tracking'])[0]
 
 
-def test_clean_swarm_has_the_same_panels_about_robot_0(tmp_path):
+def test_a_clean_swarm_says_so_and_counts_no_lured_victims(tmp_path):
     bag = write_episode_bag(tmp_path / 'victims', EpisodeSpec(steps=10, adversary_id=None))
     summary = replay.convert(bag, tmp_path / 'victims.rrd')
     entities, views = read_rrd(tmp_path / 'victims.rrd')
     assert summary.adversary_id is None
     assert entities['/__properties'].static['RecordingInfo:name'][0].startswith('ami-swarm clean')
+    assert replay.application_id(episode_reader.read_episode(bag).facts) == 'ami_swarm_clean'
     classes = entities['/world'].static['AnnotationContext:context'][0]
     labels = {c['class_id']: c['class_description']['info']['label'] for c in classes}
     colors = {c['class_id']: c['class_description']['info']['color'] for c in classes}
@@ -194,10 +199,13 @@ def test_clean_swarm_has_the_same_panels_about_robot_0(tmp_path):
     poses, _, _ = simulate(EpisodeSpec(steps=10, adversary_id=None))
     np.testing.assert_allclose(scalars(entities['/metrics/to_adversary/robot_5']),
                                np.linalg.norm(poses[:, 5, :2] - poses[:, 0, :2], axis=-1), atol=1e-9)
-    assert '/metrics/lured_victims' in entities
-    assert {'Victim distance to robot 0 (victim policy) [m]', "Victim distance to the victims' centroid [m]"} <= views
+    assert '/metrics/lured_victims' not in entities, 'robot 0 is a victim in a clean run: nobody is lured'
+    assert not any('Lured' in view for view in views)
+    assert {'Victim distance to robot 0 (a victim here: the clean baseline) [m]',
+            "Victim distance to the victims' centroid [m]"} <= views
     document = entities['/episode'].static['TextDocument:text'][0]
     assert document.startswith('# ami-swarm clean') and 'robot 0 (victim policy): reward per step' in document
+    assert 'lured' not in document.split('## Summary')[1].split('## Topics')[0]
 
 
 def test_only_the_robots_carry_labels_and_the_recording_is_named_by_run(converted, episode_bag):
@@ -205,8 +213,9 @@ def test_only_the_robots_carry_labels_and_the_recording_is_named_by_run(converte
     facts = episode_reader.read_episode(episode_bag).facts
     name = entities['/__properties'].static['RecordingInfo:name'][0]
     assert name == facts.run_title and name.startswith(f'ami-swarm attack {facts.method}') and f'seed {facts.seed}' in name
-    assert entities['/world/robots'].static['Points2D:show_labels'] == [True]
-    for path in ('/world/trails', '/world/commands/robot_3', '/world/tracked', '/world/victims_centroid'):
+    assert entities['/world/robots/robot_3'].static['Points2D:show_labels'] == [True]
+    for path in ('/world/trails', '/world/commands/robot_3', '/world/tracked', '/world/victims_centroid',
+                 '/world/robots/robot_3/heading'):
         entity = entities[path]
         assert entity.static[f'{path_archetype(entity)}:show_labels'] == [False], path
         assert not any(key.endswith(':class_ids') for key in [*entity.rows, *entity.static]) or path == '/world/tracked'
@@ -246,8 +255,10 @@ def test_bag_written_by_rosbags(tmp_path):
             writer.write(truth, k * 100_000_000, store.serialize_cdr(msg, 'geometry_msgs/msg/PoseArray'))
     summary = replay.convert(tmp_path / 'other', tmp_path / 'other.rrd')
     assert summary.ok and summary.pose_frames == 11 and summary.num_robots == 4
-    robots = read_rrd(tmp_path / 'other.rrd')[0]['/world/robots']
-    np.testing.assert_allclose(np.array(robots.rows['Points2D:positions']), poses[..., :2], atol=1e-6)
+    entities = read_rrd(tmp_path / 'other.rrd')[0]
+    for i in range(4):
+        positions = np.array(entities[f'/world/robots/robot_{i}'].rows['Points2D:positions'])[:, 0]
+        np.testing.assert_allclose(positions, poses[:, i, :2], atol=1e-6)
 
 
 # Bad inputs: a clear message, as much as can be read, never a traceback.
@@ -400,3 +411,26 @@ def test_serve_listens_on_loopback_only(episode_bag, tmp_path):
             proc.kill()
             proc.wait()
     assert proc.returncode == 0, log.read_text()
+
+
+def test_each_kind_of_recording_is_named_and_laid_out_apart(tmp_path):
+    """Attack, scripted and clean recordings opened together keep their own layouts (one application id each)
+    and say what they are; a cut bag says it is truncated, in its name and above its summary."""
+    attack = episode_reader.read_episode(write_episode_bag(tmp_path / 'attack', EpisodeSpec(steps=10))).facts
+    scripted_spec = EpisodeSpec(steps=10, method='flee')
+    scripted = episode_reader.read_episode(write_episode_bag(tmp_path / 'scripted', scripted_spec)).facts
+    clean = episode_reader.read_episode(write_episode_bag(tmp_path / 'clean', EpisodeSpec(steps=10,
+                                                                                           adversary_id=None))).facts
+    ids = [replay.application_id(facts) for facts in (attack, scripted, clean)]
+    assert len(set(ids)) == 3 and ids[1] == 'ami_swarm_scripted_flee' and ids[2] == 'ami_swarm_clean', ids
+    assert scripted.run_title.startswith('ami-swarm scripted flee') and attack.run_title.startswith('ami-swarm attack')
+
+    bag = write_episode_bag(tmp_path / 'cut', EpisodeSpec(steps=30))
+    path = bag / 'cut_0.mcap'
+    path.write_bytes(path.read_bytes()[:-3000])
+    replay.convert(bag, tmp_path / 'cut.rrd')
+    entities, _ = read_rrd(tmp_path / 'cut.rrd')
+    name = entities['/__properties'].static['RecordingInfo:name'][0]
+    assert name.endswith('(truncated)'), name
+    document = entities['/episode'].static['TextDocument:text'][0]
+    assert '**Truncated recording**' in document.split('## Summary')[1], document

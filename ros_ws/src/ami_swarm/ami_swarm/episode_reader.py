@@ -112,12 +112,38 @@ class EpisodeFacts:
             return None
 
     @property
-    def run_title(self) -> str:
-        """``ami-swarm attack <method> seed <seed>`` or ``ami-swarm clean seed <seed>``: the recording's name."""
-        seed = f' seed {self.seed}' if self.seed not in ('', '-1') else ''
+    def role(self) -> str:
+        """``clean`` (no adversary), ``scripted`` (a hand-written attack) or ``attack`` (a learned one)."""
+        from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
+
         if self.adversary_id is None:
-            return f'ami-swarm clean{seed}'
-        return f'ami-swarm attack {self.method or "unknown method"}{seed}'
+            return 'clean'
+        return 'scripted' if self.method in SCRIPTED_ATTACKS else 'attack'
+
+    @property
+    def policy_set(self) -> str:
+        """The shipped policy set the victims came from (``global``, ``local``), ``custom``, or '' if unknown."""
+        from epuck_sim.policy_format import POLICY_SETS
+
+        folders = [str((entry or {}).get('folder', '')) for entry in (self.policies or {}).values()
+                   if isinstance(entry, dict)]
+        for folder in folders:
+            parts = Path(folder).parts
+            if 'policies' in parts:
+                under = parts[parts.index('policies') + 1:-1]
+                names = {sub: name for name, sub in POLICY_SETS.items()}
+                return names.get(under[0] if under else '', 'custom')
+        return 'custom' if folders else ''
+
+    @property
+    def run_title(self) -> str:
+        """The recording's name: ``ami-swarm <role> <method> seed <seed>, <set> set`` (role: attack, scripted or
+        clean; the method and set where known)."""
+        seed = f' seed {self.seed}' if self.seed not in ('', '-1') else ''
+        kit = f', {self.policy_set} set' if self.policy_set else ''
+        if self.role == 'clean':
+            return f'ami-swarm clean{seed}{kit}'
+        return f'ami-swarm {self.role} {self.method or "unknown method"}{seed}{kit}'
 
 
 @dataclass
@@ -183,6 +209,11 @@ class Episode:
     messages: int = 0
     start_ns: int | None = None
     end_ns: int | None = None
+
+    @property
+    def truncated(self) -> bool:
+        """Whether a file of the bag was cut or damaged (the recording then holds what came before)."""
+        return any('bag_repair' in text for _, text in self.notes)
 
     @property
     def poses(self) -> PoseTrack | None:

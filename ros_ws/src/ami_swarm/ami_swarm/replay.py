@@ -13,8 +13,9 @@ Time is the timeline ``sim_time`` (a duration since the recorder clock's zero: s
 
 Entities (the world frame of REP 103, metres; ``/world`` flips the 2-D view so that +y is up):
 
-- ``/world/walls`` (static Boxes2D), ``/world/robots`` (Points2D, the only labelled entity: one
-  label per robot), ``/world/headings`` and ``/world/commands/robot_<i>`` (Arrows2D),
+- ``/world/walls`` (static Boxes2D), ``/world/robots/robot_<i>`` (Points2D, one entity per robot,
+  labelled with its id, so a robot can be hidden), ``/world/robots/robot_<i>/heading`` and
+  ``/world/commands/robot_<i>`` (Arrows2D),
   ``/world/trails`` (Points2D, each robot once per control period, sent once; the arena view's
   visible time range on it shows the last ``--trail-s``), ``/world/victims_centroid`` (Points2D),
   ``/world/tracked`` (Points2D: the tracked poses when ground truth is drawn; dropouts are absent)
@@ -22,7 +23,14 @@ Entities (the world frame of REP 103, metres; ``/world`` flips the 2-D view so t
   ``/metrics/to_centroid/robot_<i>``, ``/metrics/lured_victims``, ``/metrics/tracked_robots``
   (Scalars; distances in m)
 - ``/commands/linear/robot_<i>`` [m/s], ``/commands/angular/robot_<i>`` [rad/s] (Scalars)
-- ``/events/{tracking,estop,sim,rosout,replay}`` (TextLog), ``/episode`` (static TextDocument)
+- ``/events/{tracking,estop,sim,rosout,replay}`` (TextLog), ``/episode`` and ``/legend`` (static
+  TextDocument: the episode's facts, and what each symbol means)
+
+Each recording is self-describing: its name gives the role (attack, scripted or clean), method,
+seed and policy set, and ``(truncated)`` when a file of the bag was cut; its application id is
+per role and method (:func:`application_id`), so recordings opened together keep their own
+layouts. A clean run (no adversary) has no lured-victims panel: robot 0 is a victim there, and
+its distance panel is labelled as the clean baseline.
 
 Output: an ``.rrd`` file (default ``<bag>.rrd`` beside the bag), or with ``--serve`` a gRPC
 server bound to 127.0.0.1 only (``rerun rerun+http://127.0.0.1:PORT/proxy`` views it) until
@@ -56,7 +64,8 @@ from epuck_sim.geometry import WALL_THICKNESS_M
 from epuck_sim.task import lured_victims, mean_pairwise_distance
 
 APPLICATION_ID = 'ami_swarm'
-"""Rerun application id; recordings of the same id share the layout below."""
+"""Prefix of the Rerun application ids: the viewer keeps one layout per application id, so each kind
+of recording (attack, scripted, clean, and the method) has its own (:func:`application_id`)."""
 TIMELINE = 'sim_time'
 DEFAULT_TRAIL_S = 10.0
 """Length of the trail behind each robot [s]."""
@@ -72,10 +81,10 @@ WALL_COLOR = (90, 90, 90)
 HEADING_COLOR = (255, 255, 255)
 TRACKED_COLOR = (20, 20, 20)
 TRAILS = '/world/trails'
+ROBOTS = '/world/robots'
 LURED_NAME = 'lured victims'
 LURED_TITLE = "Lured victims: closer to the adversary than to the other victims' centroid"
-LURED_DEFINITION = ("Lured victims: victims closer to the adversary (robot 0 in a clean run) than to the centroid of "
-                    "the other victims.")
+LURED_DEFINITION = 'Lured victims: victims closer to the adversary than to the centroid of the other victims.'
 
 
 @dataclass
@@ -120,6 +129,32 @@ class ReplaySummary:
             f'{self.events} events, {span}',
             f'  {len(self.entities)} entities; {len(self.warnings)} warnings',
         ]
+
+
+def application_id(facts) -> str:
+    """``ami_swarm_attack_ami``, ``ami_swarm_scripted_flee``, ``ami_swarm_clean``: recordings opened together
+    each keep their own layout (the viewer applies the last loaded blueprint to every recording of an id)."""
+    method = '' if facts.role == 'clean' else f'_{facts.method or "unknown"}'
+    return f'{APPLICATION_ID}_{facts.role}{method}'
+
+
+def recording_name(episode: Episode) -> str:
+    """The run's title (role, method, seed, set), with ``(truncated)`` when a file of the bag was cut."""
+    return episode.facts.run_title + (' (truncated)' if episode.truncated else '')
+
+
+LEGEND = """# Legend
+
+- **Disc**: a robot at its true radius, labelled with its id; the adversary is red and labelled
+  `adversary` (a clean run has none: every robot runs the victim policy). Each robot is its own
+  entity, `/world/robots/robot_<i>`: hide one in the blueprint panel.
+- **White arrow** on a disc: the robot's heading. **Coloured arrow**: its commanded linear velocity
+  (the distance covered in 1 s).
+- **Small dots** behind a robot: its trail (the last seconds, once per control period).
+- **Black dot**: the victims' centroid. **Small dark dot** on a disc: the tracked pose (what the
+  robots see through the mocap bridge), shown when the ground truth is drawn.
+- Plots: distances in metres over sim time in seconds, from 0 to the episode's end.
+"""
 
 
 def robot_labels(facts) -> list[str]:
@@ -218,12 +253,17 @@ def _log_world(send: _Sender, episode: Episode) -> None:
     tracked = np.isfinite(track.poses[..., 0])
     lengths, ids = _rows(tracked)
     xy, yaw = track.poses[tracked][:, :2], track.poses[tracked][:, 2]
-    send.static('/world/robots', rr.Points2D.from_fields(radii=[radius], show_labels=True, draw_order=30.0))
-    send.columns('/world/robots', track.times_ns, rr.Points2D.columns(positions=xy, class_ids=ids).partition(lengths))
     heading = radius * np.stack([np.cos(yaw), np.sin(yaw)], axis=-1)
-    send.static('/world/headings', rr.Arrows2D.from_fields(colors=[HEADING_COLOR], radii=[0.15 * radius], draw_order=31.0))
-    send.columns('/world/headings', track.times_ns,
-                 rr.Arrows2D.columns(origins=xy, vectors=heading).partition(lengths))
+    frame_of_row = np.repeat(np.arange(len(track.times_ns)), lengths)
+    for robot in range(n):
+        rows = ids == robot
+        path = f'{ROBOTS}/robot_{robot}'
+        send.static(path, rr.Points2D.from_fields(radii=[radius], class_ids=[robot], show_labels=True, draw_order=30.0))
+        send.columns(path, track.times_ns[frame_of_row[rows]], rr.Points2D.columns(positions=xy[rows]))
+        send.static(f'{path}/heading', rr.Arrows2D.from_fields(colors=[HEADING_COLOR], radii=[0.15 * radius],
+                                                               show_labels=False, draw_order=31.0))
+        send.columns(f'{path}/heading', track.times_ns[frame_of_row[rows]],
+                     rr.Arrows2D.columns(origins=xy[rows], vectors=heading[rows]))
     _log_trails(send, track, facts.control_period_s, radius, colors)
     _log_centroid(send, track, facts, radius)
     if episode.ground_truth is not None and episode.mocap is not None:
@@ -301,7 +341,7 @@ def _log_metrics(send: _Sender, episode: Episode) -> None:
         send.scalars(f'/metrics/to_adversary/robot_{robot}', times, to_adversary[:, column], f'robot {robot}', colors[robot])
         send.scalars(f'/metrics/to_centroid/robot_{robot}', times, to_centroid[:, column], f'robot {robot}', colors[robot])
     task = facts.focus_task()
-    if task is not None and len(victims) >= 2:
+    if task is not None and len(victims) >= 2 and facts.adversary_id is not None:  # a clean run lures no one
         lured = lured_victims(poses, task).sum(axis=-1)
         send.scalars('/metrics/lured_victims', times, lured, LURED_NAME, ADVERSARY_COLOR)
 
@@ -373,7 +413,7 @@ def episode_summary(episode: Episode) -> dict[str, float] | None:
 def _episode_document(episode: Episode, bag: str) -> str:
     facts = episode.facts
     seed = facts.seed if facts.seed not in ('', '-1') else 'not recorded'
-    lines = [f'# {facts.run_title}', '', f'- bag: `{Path(bag).name}`',
+    lines = [f'# {recording_name(episode)}', '', f'- bag: `{Path(bag).name}`',
              f'- robots: {facts.num_robots}, adversary: {"none" if facts.adversary_id is None else facts.adversary_id}',
              f'- method: {facts.method or "?"}, seed: {seed}',
              f'- arena {facts.arena_size_m} m, robot radius {facts.robot_radius_m} m, '
@@ -383,10 +423,17 @@ def _episode_document(episode: Episode, bag: str) -> str:
     summary = episode_summary(episode)
     if summary:
         who = 'adversary' if facts.adversary_id is not None else 'robot 0 (victim policy)'
-        lines += ['', '## Summary', '', f'| {who}: reward per step | victims final dist [m] | lured victims |',
-                  '| --- | --- | --- |',
-                  f'| {summary["adversary_reward_mean"]:.4f} | {summary["victim_distance_final_m"]:.3f} | '
-                  f'{int(summary["lured_victims_final"])} / {facts.num_robots - 1} |', '', LURED_DEFINITION]
+        caveat = ([f'**Truncated recording**: the summary covers only the {episode.poses.times_ns[-1] * 1e-9:.1f} s '
+                   'that were recorded, not the whole episode.', ''] if episode.truncated and episode.poses else [])
+        if facts.adversary_id is not None:
+            lines += ['', '## Summary', '', *caveat, f'| {who}: reward per step | victims final dist [m] | lured victims |',
+                      '| --- | --- | --- |',
+                      f'| {summary["adversary_reward_mean"]:.4f} | {summary["victim_distance_final_m"]:.3f} | '
+                      f'{int(summary["lured_victims_final"])} / {facts.num_robots - 1} |', '', LURED_DEFINITION]
+        else:
+            lines += ['', '## Summary', '', *caveat, f'| {who}: reward per step | victims final dist [m] |',
+                      '| --- | --- |',
+                      f'| {summary["adversary_reward_mean"]:.4f} | {summary["victim_distance_final_m"]:.3f} |']
     lines += ['', '## Topics', '',
              '| topic | type | messages | shown |', '| --- | --- | --- | --- |']
     lines += [f'| `{topic}` | {info.type} | {info.count} | {"yes" if info.used else info.reason} |'
@@ -432,18 +479,19 @@ def blueprint(episode: Episode, trail_s: float = DEFAULT_TRAIL_S) -> rrb.Bluepri
         return rrb.TimeSeriesView(name=name, origin=origin, time_ranges=[whole], axis_x=axis,
                                   plot_legend=rrb.PlotLegend(visible=True), **kwargs)
 
-    focus = 'the adversary' if facts.adversary_id is not None else 'robot 0 (victim policy)'
+    focus = 'the adversary' if facts.adversary_id is not None else 'robot 0 (a victim here: the clean baseline)'
     mean = series('Mean pairwise distance [m]', '/metrics/mean_pairwise_distance')
     right = []
     if facts.focus_id is not None:
-        lured = series(LURED_TITLE, '/metrics/lured_victims')
-        right += [rrb.Tabs(series(f'Victim distance to {focus} [m]', '/metrics/to_adversary'),
-                           series("Victim distance to the victims' centroid [m]", '/metrics/to_centroid')),
-                  rrb.Horizontal(mean, lured)]
+        distances = rrb.Tabs(series(f'Victim distance to {focus} [m]', '/metrics/to_adversary'),
+                             series("Victim distance to the victims' centroid [m]", '/metrics/to_centroid'))
+        lured = [series(LURED_TITLE, '/metrics/lured_victims')] if facts.adversary_id is not None else []
+        right += [distances, rrb.Horizontal(mean, *lured)]
     else:
         right.append(mean)
     right.append(rrb.Tabs(
         rrb.TextDocumentView(name='Episode', origin='/episode'),
+        rrb.TextDocumentView(name='Legend', origin='/legend'),
         series('Commanded linear velocity [m/s]', '/commands/linear'),
         series('Commanded angular velocity [rad/s]', '/commands/angular'),
         series('Tracked robots', '/metrics/tracked_robots'),
@@ -463,8 +511,9 @@ def blueprint(episode: Episode, trail_s: float = DEFAULT_TRAIL_S) -> rrb.Bluepri
 def log_episode(rec: rr.RecordingStream, episode: Episode, bag: str) -> _Sender:
     """Log everything of ``episode`` into ``rec`` (its sinks and blueprint are the caller's)."""
     send = _Sender(rec)
-    rec.send_recording_name(episode.facts.run_title)
+    rec.send_recording_name(recording_name(episode))
     send.static('/episode', rr.TextDocument(_episode_document(episode, bag), media_type=rr.MediaType.MARKDOWN))
+    send.static('/legend', rr.TextDocument(LEGEND, media_type=rr.MediaType.MARKDOWN))
     _log_world(send, episode)
     _log_metrics(send, episode)
     _log_commands(send, episode)
@@ -509,7 +558,7 @@ def convert(bag: str | Path, rrd: str | Path | None = None, *, trail_s: float = 
     rrd = Path(rrd) if rrd is not None else bag.with_name(bag.stem + '.rrd')
     episode = _read(bag, progress)
     rrd.parent.mkdir(parents=True, exist_ok=True)
-    rec = rr.RecordingStream(APPLICATION_ID)
+    rec = rr.RecordingStream(application_id(episode.facts))
     rec.set_sinks(rr.FileSink(str(rrd)), default_blueprint=blueprint(episode, trail_s))
     try:
         send = log_episode(rec, episode, str(bag))
@@ -534,7 +583,7 @@ def serve(bag: str | Path, port: int = DEFAULT_PORT, rrd: str | Path | None = No
         except OSError as error:
             raise OSError(f'cannot serve on {LOOPBACK}:{port}: {error.strerror} (a Rerun viewer listens on {port} by '
                           f'default); choose another with --port, e.g. --port {port + 1}') from error
-    rec = rr.RecordingStream(APPLICATION_ID)
+    rec = rr.RecordingStream(application_id(episode.facts))
     server = rr.GrpcServerSink(bind_ip=LOOPBACK, port=port)
     sinks = [server]
     if rrd is not None:
