@@ -71,7 +71,7 @@ def test_the_readme_node_by_node_recipe_runs_an_episode_to_the_end(tmp_path, mod
     share = moving_share(commands)
     assert all(len(c) >= most * steps for c in commands.values()), {i: len(c) for i, c in commands.items()}
     assert min(share.values()) > most, f'share of non-zero commands per robot: {share}'
-    assert 'answered mostly with zero velocity' not in logs['sim']
+    assert 'answered only with zero velocity' not in logs['sim']
     for name, text in logs.items():
         assert 'Traceback' not in text and 'was given' not in text, f'{name}:\n{text}'
 
@@ -80,5 +80,5 @@ def test_robots_on_the_wrong_clock_are_named_not_a_silent_complete_episode(tmp_p
     code, logs, commands = run_node_by_node(tmp_path, 109, ['-p', 'episode_steps:=30'], use_sim_time=False)
     assert code == 0
     assert max(moving_share(commands).values()) == 0.0, 'robots on wall time must not act on sim-time poses'
-    assert 'answered mostly with zero velocity' in logs['sim'] and 'use_sim_time:=true' in logs['sim'], logs['sim']
+    assert 'answered only with zero velocity' in logs['sim'] and 'use_sim_time:=true' in logs['sim'], logs['sim']
     assert "behind the node's clock" in logs['robots'] and 'use_sim_time:=true' in logs['robots'], logs['robots']

@@ -61,7 +61,7 @@ def test_a_silent_robot_is_halted_and_the_episode_ends(tmp_path):
     assert 'robots [2] sent no command within 1.0 s' in log, log
     # the answering robots only ever sent zero velocity: reported, with the probable cause
     assert stats['zero_commands'][:2] == stats['commands_received'][:2] and stats['zero_commands'][0] > 0, stats
-    assert 'answered mostly with zero velocity' in log and 'use_sim_time:=true' in log, log
+    assert 'answered only with zero velocity' in log and 'use_sim_time:=true' in log, log
 
 
 def test_no_robot_answering_ends_the_episode_with_an_error(tmp_path):

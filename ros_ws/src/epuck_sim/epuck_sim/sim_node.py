@@ -263,12 +263,18 @@ class SimNode(Node):
                                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f'episode done after {self.step_index} steps')
         answered = np.maximum(self.cmd_count, 1)
-        mostly_zero = np.flatnonzero((self.cmd_count > 0) & (self.zero_commands > 0.5 * answered))
-        if mostly_zero.size:
-            shares = ', '.join(f'{i}: {self.zero_commands[i]}/{self.cmd_count[i]}' for i in mostly_zero)
-            self.get_logger().error(f'robots {mostly_zero.tolist()} answered mostly with zero velocity ({shares}): '
+        mostly_zero = (self.cmd_count > 0) & (self.zero_commands > 0.5 * answered)
+        never_moved = np.flatnonzero(mostly_zero & (self.zero_commands == self.cmd_count))
+        parked = np.flatnonzero(mostly_zero & (self.zero_commands < self.cmd_count))
+        if never_moved.size:
+            shares = ', '.join(f'{i}: {self.zero_commands[i]}/{self.cmd_count[i]}' for i in never_moved)
+            self.get_logger().error(f'robots {never_moved.tolist()} answered only with zero velocity ({shares}): '
                                     'blind, e-stopped or faulted (their logs say why; a robot node without '
                                     'use_sim_time:=true sees the sim\'s poses as stale by years)')
+        if parked.size:  # it drove, then stood still: a policy that parks (flee in its corner), or a later stop
+            shares = ', '.join(f'{i}: {self.zero_commands[i]}/{self.cmd_count[i]}' for i in parked)
+            self.get_logger().info(f'robots {parked.tolist()} stood still for most of the episode after driving '
+                                   f'({shares} zero commands): a policy that parks, or a stop their logs explain')
         if self.halted_ticks.any():
             self.get_logger().error(f'halted for lack of commands (ticks per robot): {self.halted_ticks.tolist()}; '
                                     'the episode did not complete as the graph\'s (exit code 1)')
