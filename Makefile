@@ -2,13 +2,16 @@
 SHELL := /bin/bash
 RUN := tools/shell
 
-.PHONY: setup demo test test-load lint bench bench-ros bench-train shell
+.PHONY: setup demo docs test test-load lint bench bench-ros bench-train shell
 
 setup:
 	tools/setup_env.sh
 
 demo:
 	$(RUN) ros_ws/install/ami_swarm/lib/ami_swarm/demo $(DEMO_ARGS)
+
+docs:  # the README's demo output and docs/ screenshots, regenerated from a fresh demo run
+	$(RUN) python tools/refresh_docs.py --screenshots
 
 test:
 	$(RUN) python -m pytest tests

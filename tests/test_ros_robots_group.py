@@ -78,11 +78,12 @@ def test_decode_pose_array_matches_the_message_path():
             if count:
                 poses[0] = np.nan
             msg = rc.pose_array(poses, Time(nanoseconds=1_234_567_891_234).to_msg(), frame)
-            stamp, decoded, norms = rc.decode_pose_array(serialize_message(msg))
+            stamp, decoded, norms, heights = rc.decode_pose_array(serialize_message(msg))
             assert stamp == Time.from_msg(msg.header.stamp).nanoseconds * 1e-9
-            expected, expected_norms = rc.tracked_poses_from_msg(msg.poses)
+            expected, expected_norms, expected_heights = rc.tracked_poses_from_msg(msg.poses)
             np.testing.assert_array_equal(decoded, expected.reshape(count, 3))
             np.testing.assert_array_equal(norms, expected_norms)
+            np.testing.assert_array_equal(heights, expected_heights)
 
 
 def test_twist_cdr_matches_the_message_path():

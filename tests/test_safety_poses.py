@@ -89,8 +89,8 @@ def test_any_frame_through_guard_and_observation_gives_a_finite_bounded_command(
     guard = PoseGuard(N, 0.5, task.arena_size_m)
     for offset, rows in frames:
         data = serialize_message(pose_array(rows, NOW + offset))
-        stamp, poses, norms = rc.decode_pose_array(data)
-        guard.update(poses, NOW + offset if not math.isfinite(offset) else stamp, NOW, norms)
+        stamp, poses, norms, heights = rc.decode_pose_array(data)
+        guard.update(poses, NOW + offset if not math.isfinite(offset) else stamp, NOW, norms, heights)
         current, _ = guard.current(NOW)
         if current is None:
             continue
@@ -253,3 +253,21 @@ def test_an_exception_in_a_callback_is_a_runtime_fault_not_the_end_of_the_node()
     assert result.returncode == 0, output
     assert output.count('on_fault: observations must be finite') == 3, output
     assert 'runtime fault in a callback' in output and 'not starting' not in output, output
+
+
+def test_a_pose_far_off_the_floor_rejects_the_frame():
+    """A 1e39 z (or a non-finite one) is no robot on the floor: the frame is rejected as a whole, as for x and y."""
+    guard = PoseGuard(N, 0.5, 1.5)
+    rows = np.array([[0.3 * i - 0.4, 0.1, 0.0] for i in range(N)])
+    msg = rc.pose_array(rows, Time(nanoseconds=round(NOW * 1e9)).to_msg())
+    msg.poses[2].position.z = 1e39
+    stamp, poses, norms, heights = rc.decode_pose_array(serialize_message(msg))
+    problem = guard.update(poses, stamp, NOW, norms, heights)
+    assert problem is not None and problem.stop and 'implausible heights of robots [2]' in problem.reason, problem
+    msg.poses[2].position.z = float('nan')
+    problem = guard.update(*rc.tracked_poses_from_msg(msg.poses)[:1], stamp, NOW,
+                           *rc.tracked_poses_from_msg(msg.poses)[1:])
+    assert problem is not None and 'implausible heights' in problem.reason
+    msg.poses[2].position.z = 0.03  # markers a few centimetres up: fine
+    assert guard.update(*rc.tracked_poses_from_msg(msg.poses)[:1], stamp, NOW,
+                        *rc.tracked_poses_from_msg(msg.poses)[1:]) is None

@@ -259,7 +259,7 @@ def bag_files(path: Path, notes: list[tuple[str, str]]) -> list[Path]:
 
 def _pose_array_cdr(data: bytes) -> tuple[int, np.ndarray]:
     """(stamp [ns], (n, 3) x y yaw) of a PoseArray payload, by the nodes' own decoder."""
-    stamp_s, poses, _ = decode_pose_array(data)
+    stamp_s, poses, _, _ = decode_pose_array(data)
     return round(stamp_s * 1e9), poses
 
 

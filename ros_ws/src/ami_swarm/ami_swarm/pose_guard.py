@@ -13,7 +13,8 @@ capture stamp. Rules, in the order they are checked (each rejection says why):
   new timeline's stamps, then accepted as a new timeline (the old poses are forgotten);
 - a row with a non-finite value is a tracking dropout: that robot keeps its previous pose;
 - a message with any implausible row is rejected as a whole: a position more than
-  :data:`POSITION_MARGIN_M` outside the arena's walls, or a quaternion whose norm is not 1
+  :data:`POSITION_MARGIN_M` outside the arena's walls, a height above :data:`HEIGHT_LIMIT_M`
+  (a non-finite z included: z is not a dropout marker), or a quaternion whose norm is not 1
   within :data:`QUATERNION_NORM_TOLERANCE` (the all-zero quaternion included).
 
 The swarm's poses are usable only while every robot has a pose no older than ``timeout_s``.
@@ -28,6 +29,8 @@ import numpy as np
 
 POSITION_MARGIN_M = 0.5
 """How far outside the arena's walls [m] a tracked position may lie before the frame is implausible."""
+HEIGHT_LIMIT_M = 0.5
+"""Largest accepted |z| [m] of a tracked position: an e-puck2 is on the floor (its markers a few cm up)."""
 QUATERNION_NORM_TOLERANCE = 0.05
 """Largest accepted | |q| - 1 | of a tracked orientation quaternion."""
 FUTURE_TOLERANCE_S = 0.5
@@ -68,7 +71,7 @@ class PoseGuard:
         """First stamp [s] of a new timeline after a large backwards jump, while it is on hold."""
 
     def update(self, poses: np.ndarray, stamp_s: float, now_s: float,
-               quaternion_norms: np.ndarray | None = None) -> PoseProblem | None:
+               quaternion_norms: np.ndarray | None = None, heights: np.ndarray | None = None) -> PoseProblem | None:
         """Take a tracking message (poses (N, 3), stamp [s]) at ``now_s``; returns why it was not used, or None."""
         poses = np.asarray(poses, dtype=np.float64)
         if poses.shape != (self.num_robots, 3):
@@ -84,7 +87,7 @@ class PoseGuard:
         problem = self._check_order(stamp_s)
         if problem:
             return problem
-        problem = self._implausible(poses, quaternion_norms)
+        problem = self._implausible(poses, quaternion_norms, heights)
         if problem:
             return PoseProblem(problem + '; message ignored')
         self.last_stamp = stamp_s
@@ -115,13 +118,20 @@ class PoseGuard:
         self.last_stamp, self.restart_from = -np.inf, None
         return None
 
-    def _implausible(self, poses: np.ndarray, quaternion_norms: np.ndarray | None) -> str | None:
+    def _implausible(self, poses: np.ndarray, quaternion_norms: np.ndarray | None,
+                     heights: np.ndarray | None) -> str | None:
         finite = np.all(np.isfinite(poses), axis=1)  # non-finite rows are dropouts, not implausible
         with np.errstate(invalid='ignore'):
             outside = np.flatnonzero(finite & np.any(np.abs(poses[:, :2]) > self.position_limit_m, axis=1))
             if outside.size:
                 return (f'implausible positions of robots {outside.tolist()} (beyond {self.position_limit_m:.2f} m '
                         f'from the arena centre, e.g. {poses[outside[0], :2].tolist()})')
+            if heights is not None:
+                heights = np.asarray(heights, dtype=np.float64)
+                off_floor = np.flatnonzero(finite & ~(np.abs(heights) <= HEIGHT_LIMIT_M))
+                if off_floor.size:
+                    return (f'implausible heights of robots {off_floor.tolist()} (|z| beyond {HEIGHT_LIMIT_M} m, '
+                            f'e.g. {float(heights[off_floor[0]]):.3g} m)')
             if quaternion_norms is not None:
                 bad = np.flatnonzero(finite & (np.abs(np.asarray(quaternion_norms) - 1.0) > QUATERNION_NORM_TOLERANCE))
                 if bad.size:

@@ -319,8 +319,8 @@ class RobotController(Node):
         if not self.claimed:
             return
         stamp = (msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec) * 1e-9
-        poses, norms = rc.tracked_poses_from_msg(msg.poses)
-        if self.on_update(stamp, self.guard.update(poses, stamp, self.now_s(), norms)):
+        poses, norms, heights = rc.tracked_poses_from_msg(msg.poses)
+        if self.on_update(stamp, self.guard.update(poses, stamp, self.now_s(), norms, heights)):
             self.act()
 
     def on_update(self, stamp: float, problem: PoseProblem | None) -> bool:

@@ -95,9 +95,9 @@ class RobotGroup(Node):
                 host.attach_clock(robot.get_clock())
 
     def _on_poses(self, members: list[RobotController], data: bytes) -> None:
-        stamp, poses, norms = rc.decode_pose_array(data)
+        stamp, poses, norms, heights = rc.decode_pose_array(data)
         now_s = self.get_clock().now().nanoseconds * 1e-9
-        problems = {id(guard): guard.update(poses, stamp, now_s, norms) for guard in self.pose_guards}
+        problems = {id(guard): guard.update(poses, stamp, now_s, norms, heights) for guard in self.pose_guards}
         due = [robot for robot in members if robot.on_update(stamp, problems[id(robot.guard)])]
         answers: dict[int, tuple] = {}  # the guard's current poses, once per guard
         batches: dict[tuple[int, int], list[tuple[RobotController, np.ndarray]]] = {}

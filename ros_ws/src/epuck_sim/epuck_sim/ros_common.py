@@ -140,10 +140,11 @@ def poses_from_msg(poses: Sequence[Pose]) -> np.ndarray:
     return tracked_poses_from_msg(poses)[0]
 
 
-def tracked_poses_from_msg(poses: Sequence[Pose]) -> tuple[np.ndarray, np.ndarray]:
-    """(poses (N, 3) x [m], y [m], yaw [rad]; quaternion norms (N,)) from geometry_msgs/Pose values.
+def tracked_poses_from_msg(poses: Sequence[Pose]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(poses (N, 3) x [m], y [m], yaw [rad]; quaternion norms (N,); heights z [m] (N,)) from geometry_msgs/Pose values.
 
-    The norms let the pose guard reject an orientation that is not a rotation (zero or non-unit).
+    The norms and heights let the pose guard reject an orientation that is not a rotation (zero or
+    non-unit) and a position far off the floor.
     """
     rows = [(p.position.x, p.position.y, p.position.z, p.orientation.x, p.orientation.y, p.orientation.z,
              p.orientation.w) for p in poses]
@@ -154,8 +155,8 @@ _CDR_LE = b'\x00\x01'
 _POSE_DOUBLES = 7  # position x, y, z, orientation x, y, z, w
 
 
-def decode_pose_array(data: bytes) -> tuple[float, np.ndarray, np.ndarray]:
-    """(stamp [s], poses (N, 3), quaternion norms (N,)) from a serialised PoseArray, as
+def decode_pose_array(data: bytes) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """(stamp [s], poses (N, 3), quaternion norms (N,), heights (N,)) from a serialised PoseArray, as
     ``Time.from_msg`` and :func:`tracked_poses_from_msg`.
 
     Little-endian CDR (what Fast DDS sends) is read with numpy straight from the bytes, without
