@@ -21,6 +21,10 @@ from training.export import export_policy
 from training.networks import GaussianActor
 
 
+OVERSUBSCRIBED = 'AMI_SWARM_OVERSUBSCRIBED'
+"""Set by ``tools/oversubscribe.py`` (``make test-load``): wall-clock throughput checks then only ask that robots drive."""
+
+
 def make_artifacts(folder: Path, num_robots: int, seed: int = 0, **task_options) -> tuple[Path, Path]:
     """Small victim and adversary artifacts (random actors with a visible gain) on a task with ``task_options``."""
     torch.manual_seed(seed)

@@ -3,7 +3,9 @@
 ``make test-load`` runs the test suite this way (two busy processes per core, as a busy robot
 computer is), to show that no safety property depends on timing. The busy processes are plain
 CPU loops at the same priority as the command; they are started here and ended here, by their
-ids, whatever the command does. The exit code is the command's.
+ids, whatever the command does. The exit code is the command's. The command runs with
+``AMI_SWARM_OVERSUBSCRIBED=1``: a test of wall-clock throughput (how much of a real-time episode
+the robots catch) then asks only that the robots drive; every safety check is unchanged.
 
     python tools/oversubscribe.py --per-core 2 -- python -m pytest tests
 """
@@ -35,7 +37,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f'[oversubscribe] {len(busy)} busy processes beside the command on {cores} cores', file=sys.stderr)
     started = time.monotonic()
     try:
-        code = subprocess.call(command)
+        code = subprocess.call(command, env={**os.environ, 'AMI_SWARM_OVERSUBSCRIBED': '1'})
     except KeyboardInterrupt:
         code = 130
     finally:

@@ -135,8 +135,9 @@ class RobotController(Node):
         future = d(self, 'future_stamp_tolerance_s', FUTURE_TOLERANCE_S, 'Poses stamped further ahead of the node\'s '
                    'clock [s] are rejected; a backwards jump larger than this is a tracker restart.', rc.positive)
         poses_topic = d(self, 'poses_topic', rc.MOCAP_TOPIC, 'Tracked poses (PoseArray, index = robot id).')
-        claim_wait = d(self, 'claim_check_s', 1.0, 'Least silent start-up time [s]; the robot first drives only '
-                       'once the swarm\'s records are in (see wait_for_swarm) and this has passed.', rc.non_negative)
+        claim_wait = d(self, 'claim_check_s', 0.0, 'Extra silent start-up time [s] before the first command. The '
+                       'records make the claim (see wait_for_swarm); a lone robot (wait_for_swarm false) has only this '
+                       'time to discover another publisher of its cmd_vel.', rc.non_negative)
         self.wait_for_swarm = d(self, 'wait_for_swarm', True, 'Drive only once every robot of the swarm has a '
                                 'controller whose /swarm/policies record is in; false: a lone robot on a bench.')
         wait_for_ready = d(self, 'wait_for_ready', False, 'Drive only after true on /swarm/ready from the launcher '
