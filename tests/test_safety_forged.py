@@ -98,11 +98,21 @@ def test_a_forged_record_is_ignored_or_ends_with_its_publisher(artifacts, tmp_pa
         t_left = time.monotonic()
         spin_until(executor, lambda: moving_since(t_left + 0.3), 30, 'every robot driving again after the forger left')
         assert all(proc.poll() is None for proc in started), 'a forged record ended a process'
+
+        # A second publisher of a driving robot's cmd_vel (a stray `ros2 topic pub`): that robot stops until it goes.
+        stray = node.create_publisher(Twist, rc.cmd_vel_topic(2), rc.COMMAND_QOS)
+        t_stray = time.monotonic()
+        spin_until(executor, lambda: stopped_since(t_stray, [2]) and time.monotonic() > t_stray + 1.5, 20,
+                   'robot 2 stopped by a second publisher of its cmd_vel')
+        node.destroy_publisher(stray)
+        t_gone = time.monotonic()
+        spin_until(executor, lambda: moving_since(t_gone + 0.3, [2]), 30, 'robot 2 driving again')
         node.destroy_node()
     for name, log in logs.items():
         assert 'Traceback' not in log.read_text(), f'{name}:\n{log.read_text()}'
     assert 'the peer on another task has left the graph' in logs['robots'].read_text()
     assert 'it names this node, /robot_3/robot, which is the only one of that name' in logs['robot_3'].read_text()
+    assert 'robot 2 stopped: ' in logs['robots'].read_text() and 'holding zero until it has gone' in logs['robots'].read_text()
 
 
 def test_forged_mode_and_ready_are_ignored_until_their_publisher_leaves(artifacts, tmp_path):

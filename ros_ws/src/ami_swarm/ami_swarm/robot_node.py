@@ -181,6 +181,7 @@ class RobotController(Node):
         self.unbacked_since: dict[str, float] = {}
         self.reported: set[str] = set()
         self.graph_changed = True  # a record or a match changed since the last check
+        self.cmd_vel_publishers = 0  # publishers of this robot's cmd_vel matched to cmd_watch, this node's own included
         self.policies_pub = rc.publisher(self, String, rc.POLICIES_TOPIC, rc.LATCHED_QOS)
         self.policies_sub = self._subscribe_records()
         self.policies_pub.publish(String(data=self.record.to_json()))
@@ -207,9 +208,12 @@ class RobotController(Node):
         return rc.subscription(self, String, rc.POLICIES_TOPIC, self._on_peer_policy, rc.POLICIES_QOS)
 
     def _on_cmd_vel_matched(self, status) -> None:
+        """DDS matched or lost a publisher of this robot's cmd_vel: more than this node's own is a second
+        controller, known here before the graph names it; the robot stops now, not at the next check."""
         self.graph_changed = True
-        if self.claimed and status.current_count > 1:
-            self._check_swarm()  # a second publisher of this cmd_vel: stop now, not at the next check
+        self.cmd_vel_publishers = int(status.current_count)
+        if self.claimed and self.cmd_vel_publishers > 1:
+            self._check_swarm()
 
     def _on_ready(self, msg: Bool) -> None:
         if msg.data and not self.ready:
@@ -236,7 +240,7 @@ class RobotController(Node):
         self.record_writers = graph.record_writers
         verdict = self.verdict = self.records.assess(self.record, graph)
         self._report(verdict, now)
-        others = len(graph.cmd_vel_publishers[self.robot_id]) - 1
+        others = max(len(graph.cmd_vel_publishers[self.robot_id]), self.cmd_vel_publishers) - 1
         second = verdict.duplicate or (f'{others} other node(s) publish {self.cmd_topic}: '
                                        f'{sorted(graph.cmd_vel_publishers[self.robot_id])}' if others > 0 else None)
         if second and not self.claimed:
