@@ -13,6 +13,7 @@ import json
 import shutil
 import subprocess
 import time
+from pathlib import Path
 
 import pytest
 import yaml
@@ -141,3 +142,52 @@ def test_a_wrongly_typed_policy_json_field_is_refused_by_name_everywhere(artifac
         assert wait_exit(proc, 60) == 1
     text = log.read_text()
     assert complaint in text and 'Traceback' not in text, text
+
+
+def _hardware_graph(config: Path, key: str, refused: bool) -> tuple[int | None, list[bool], str]:
+    """Run ``launch_swarm --set key`` on ``config`` with a stand-in tracker publishing on ``/tracker``; until it
+    exits (``refused``) or the robots have sent 20 non-zero commands. (exit code or None, moving flags, log)."""
+    from geometry_msgs.msg import PoseArray, Twist
+    from rclpy.executors import SingleThreadedExecutor
+    from ros_support import spin_until
+
+    log = config.with_suffix('.log')
+    with ros_context(122), processes() as started:
+        node = rclpy.create_node('tracker')
+        moving: list[bool] = []
+        for i in range(N):
+            node.create_subscription(Twist, rc.cmd_vel_topic(i), lambda m: moving.append(bool(m.linear.x or m.angular.z)),
+                                     rc.COMMAND_QOS)
+        tracker = node.create_publisher(PoseArray, '/tracker', rc.POSE_QOS)
+        rows = [[0.3 * i - 0.45, 0.2 * (i % 2), 0.5 * i] for i in range(N)]
+        node.create_timer(0.05, lambda: tracker.publish(rc.pose_array(rows, node.get_clock().now().to_msg())))
+        executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        proc = subprocess.Popen([executable('ami_swarm', 'launch_swarm'), '--config', str(config), '--set', key],
+                                env=ros_env(122), stdout=open(log, 'w'), stderr=subprocess.STDOUT,  # noqa: SIM115
+                                start_new_session=True)
+        started.append(proc)
+        if refused:
+            spin_until(executor, lambda: proc.poll() is not None, 120, 'the launcher to refuse the key')
+        else:
+            spin_until(executor, lambda: sum(moving) >= 20, 120, 'the robots driving once the swarm is ready')
+        node.destroy_node()
+    return proc.returncode, moving, log.read_text()
+
+
+def test_without_the_sim_no_robot_moves_before_the_launcher_checks_are_done(artifacts, tmp_path):
+    """On hardware (``simulator: false``, the mocap bridge reading a tracker) a ``--set`` key the nodes do not
+    declare stops the launcher (exit 1) and no robot has sent a single non-zero command: every robot waits for
+    ``/swarm/ready``. With a good key the same graph drives once it is ready (domain 122)."""
+    config = yaml.safe_load(launch_config(tmp_path, *artifacts).read_text())
+    config['/**']['ros__parameters']['use_sim_time'] = False
+    config['/launch_swarm']['ros__parameters']['simulator'] = False
+    config['/mocap_bridge']['ros__parameters'] = {'source': 'pose_array', 'input_topic': '/tracker', 'mode': 'sampled',
+                                                  'rate_hz': 20.0}
+    path = tmp_path / 'hardware.yaml'
+    path.write_text(yaml.safe_dump(config))
+    code, moving, text = _hardware_graph(path, '/mocap_bridge:rate_hzz=20.0', refused=True)
+    assert code == 1 and "has no parameter 'rate_hzz'" in text, text
+    assert not any(moving), 'a robot drove before the launcher had checked its --set'
+    _, moving, text = _hardware_graph(path, '/mocap_bridge:rate_hz=20.0', refused=False)
+    assert 'swarm ready' in text and sum(moving) >= 20
