@@ -16,8 +16,8 @@ docs:  # the README's demo output and docs/ screenshots, regenerated from a fres
 test:
 	$(RUN) python -m pytest tests
 
-test-load:  # the suite with two busy processes per core beside it (no safety property may depend on timing)
-	$(RUN) python tools/oversubscribe.py --per-core 2 -- python -m pytest tests
+test-load:  # make test with two busy processes per core beside it (no safety property may depend on timing)
+	$(RUN) python tools/oversubscribe.py --per-core 2 -- $(MAKE) test
 
 lint:
 	$(RUN) ruff check --select F,E501,B007,B023,UP017 training ros_ws/src tests

@@ -12,10 +12,10 @@ Every ``--set`` is checked: a key of ``/launch_swarm`` must be one of its keys, 
 match a node of the graph, and once the nodes are up (before ``/swarm/ready``, so before anything
 moves: every robot waits for it, with or without the sim) the key must be a parameter that one of
 those nodes declares (asked of the nodes themselves, ``list_parameters``); otherwise the launcher
-stops with an error that lists the valid keys. The processes a ``--set`` reaches start first, one
-at a time: one that refuses its value (``/sim:mode=fast``) exits before anything else has started,
-and the launcher exits 1. Keys from ``--config`` are checked by the nodes, which warn about any
-they do not declare.
+stops with an error that lists the valid keys. The processes a ``--set`` reaches start first
+(together), and the others once those are up: one that refuses its value (``/sim:mode=fast``)
+exits before anything else has started, and the launcher exits 1. Keys from ``--config`` are
+checked by the nodes, which warn about any they do not declare.
 
 SIGINT and SIGTERM are forwarded as SIGINT to every process (so robots publish their zero
 Twist); whatever is still running after ``--stop-timeout`` seconds is killed. The launcher
@@ -132,18 +132,26 @@ class Swarm:
         self.procs: list[tuple[ProcessSpec, subprocess.Popen]] = []
 
     def start(self, params_file: str, first: list[ProcessSpec], timeout_s: float) -> tuple[ProcessSpec, int] | None:
-        """Start every process; those of ``first`` (the ones a ``--set`` reaches) one by one before the rest,
-        each until its nodes are in the graph. One of them that exits meanwhile (it refused a value) is
-        returned with its exit code, and nothing else is started."""
-        for spec in [*first, *(spec for spec in self.specs if spec not in first)]:
-            proc = subprocess.Popen(command_line(spec, params_file), start_new_session=True, preexec_fn=_die_with_parent)
-            self.procs.append((spec, proc))
-            self.node.get_logger().info(f'started {spec.label} (pid {proc.pid})')
+        """Start every process: those of ``first`` (the ones a ``--set`` reaches) together, and the rest only once
+        their nodes are all in the graph. One of them that exits meanwhile (it refused a value) is returned with
+        its exit code, and nothing else is started."""
+        for wave in (first, [spec for spec in self.specs if spec not in first]):
+            for spec in wave:
+                proc = subprocess.Popen(command_line(spec, params_file), start_new_session=True,
+                                        preexec_fn=_die_with_parent)
+                self.procs.append((spec, proc))
+                self.node.get_logger().info(f'started {spec.label} (pid {proc.pid})')
+            if wave is not first:
+                continue
             deadline = time.monotonic() + timeout_s
-            while spec in first and proc.poll() is None and time.monotonic() < deadline and not self._up(spec):
+            while time.monotonic() < deadline:
+                failed = [(spec, proc.returncode) for spec, proc in self.procs if proc.poll() is not None
+                          and proc.returncode != 0]
+                if failed:
+                    return failed[0]
+                if all(self._up(spec) for spec in first):
+                    break
                 time.sleep(0.05)
-            if proc.poll() is not None and proc.returncode != 0:
-                return spec, proc.returncode
         return None
 
     def _up(self, spec: ProcessSpec) -> bool:
