@@ -213,7 +213,11 @@ def test_only_the_robots_carry_labels_and_the_recording_is_named_by_run(converte
     facts = episode_reader.read_episode(episode_bag).facts
     name = entities['/__properties'].static['RecordingInfo:name'][0]
     assert name == facts.run_title and name.startswith(f'ami-swarm attack {facts.method}') and f'seed {facts.seed}' in name
-    assert entities['/world/robots/robot_3'].static['Points2D:show_labels'] == [True]
+    label = entities['/world/robots/robot_3/label']
+    assert label.static['Points2D:show_labels'] == [True] and label.static['Points2D:labels'] == ['3']
+    assert label.static['Points2D:colors'] == [int.from_bytes(bytes([*replay.LABEL_COLOR, 255]), 'big')], 'white labels'
+    assert entities['/world/robots/robot_0/label'].static['Points2D:labels'] == ['0 adversary']
+    assert entities['/world/robots/robot_3'].static['Points2D:show_labels'] == [False], 'the disc carries no label'
     for path in ('/world/trails', '/world/commands/robot_3', '/world/tracked', '/world/victims_centroid',
                  '/world/robots/robot_3/heading'):
         entity = entities[path]

@@ -14,7 +14,8 @@ Time is the timeline ``sim_time`` (a duration since the recorder clock's zero: s
 Entities (the world frame of REP 103, metres; ``/world`` flips the 2-D view so that +y is up):
 
 - ``/world/walls`` (static Boxes2D), ``/world/robots/robot_<i>`` (Points2D, one entity per robot,
-  labelled with its id, so a robot can be hidden), ``/world/robots/robot_<i>/heading`` and
+  so a robot can be hidden), its label ``/world/robots/robot_<i>/label`` (white, the only labelled
+  entity), ``/world/robots/robot_<i>/heading`` and
   ``/world/commands/robot_<i>`` (Arrows2D),
   ``/world/trails`` (Points2D, each robot once per control period, sent once; the arena view's
   visible time range on it shows the last ``--trail-s``), ``/world/victims_centroid`` (Points2D),
@@ -80,6 +81,10 @@ VICTIM_COLORS = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (148, 103, 189),
 WALL_COLOR = (90, 90, 90)
 HEADING_COLOR = (255, 255, 255)
 TRACKED_COLOR = (20, 20, 20)
+LABEL_COLOR = (255, 255, 255)
+"""Robot labels are white on the dark view (a label in the robot's own colour over its disc was unreadable)."""
+LABEL_ANCHOR_M = 0.002
+"""Radius [m] of the invisible point that carries a robot's label."""
 TRAILS = '/world/trails'
 ROBOTS = '/world/robots'
 LURED_NAME = 'lured victims'
@@ -258,8 +263,11 @@ def _log_world(send: _Sender, episode: Episode) -> None:
     for robot in range(n):
         rows = ids == robot
         path = f'{ROBOTS}/robot_{robot}'
-        send.static(path, rr.Points2D.from_fields(radii=[radius], class_ids=[robot], show_labels=True, draw_order=30.0))
+        send.static(path, rr.Points2D.from_fields(radii=[radius], class_ids=[robot], show_labels=False, draw_order=30.0))
         send.columns(path, track.times_ns[frame_of_row[rows]], rr.Points2D.columns(positions=xy[rows]))
+        send.static(f'{path}/label', rr.Points2D.from_fields(radii=[LABEL_ANCHOR_M], colors=[LABEL_COLOR],
+                                                             labels=[labels[robot]], show_labels=True, draw_order=35.0))
+        send.columns(f'{path}/label', track.times_ns[frame_of_row[rows]], rr.Points2D.columns(positions=xy[rows]))
         send.static(f'{path}/heading', rr.Arrows2D.from_fields(colors=[HEADING_COLOR], radii=[0.15 * radius],
                                                                show_labels=False, draw_order=31.0))
         send.columns(f'{path}/heading', track.times_ns[frame_of_row[rows]],
@@ -475,9 +483,10 @@ def blueprint(episode: Episode, trail_s: float = DEFAULT_TRAIL_S) -> rrb.Bluepri
         end=rrb.TimeRangeBoundary.absolute(seconds=end_s) if end_s else rrb.TimeRangeBoundary.infinite()))
 
     def series(name: str, origin: str, **kwargs) -> rrb.TimeSeriesView:
-        """A plot of the whole episode, 0 to its end (the cursor marks the time), every series in its legend."""
+        """A plot of the whole episode, 0 to its end (the cursor marks the time), every series in its legend,
+        top right (away from the first seconds, where the swarm gathers)."""
         return rrb.TimeSeriesView(name=name, origin=origin, time_ranges=[whole], axis_x=axis,
-                                  plot_legend=rrb.PlotLegend(visible=True), **kwargs)
+                                  plot_legend=rrb.PlotLegend(rrb.Corner2D.RightTop, visible=True), **kwargs)
 
     focus = 'the adversary' if facts.adversary_id is not None else 'robot 0 (a victim here: the clean baseline)'
     mean = series('Mean pairwise distance [m]', '/metrics/mean_pairwise_distance')
