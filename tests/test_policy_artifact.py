@@ -61,6 +61,12 @@ def test_policy_info_command(exported):
     shipped = subprocess.run([executable, 'adversary_ami'], capture_output=True, text=True, timeout=60)
     assert shipped.returncode == 0 and 'adversary policy, method ami, verified' in shipped.stdout, shipped.stderr
     assert 'pybullet' not in shipped.stdout + shipped.stderr, 'no PyBullet banner from a node that does not simulate'
+    local = subprocess.run([executable, 'local/victim'], capture_output=True, text=True, timeout=60, cwd='/')
+    assert local.returncode == 0 and 'victim policy' in local.stdout and 'action_repeat 1' in local.stdout, local.stderr
+    link = exported[1].parent / 'linked'
+    link.symlink_to(exported[1])
+    linked = subprocess.run([executable, str(link)], capture_output=True, text=True, timeout=60)
+    assert linked.returncode == 0 and f'(a link to {exported[1].resolve()})' in linked.stdout, linked.stdout
 
 
 def test_missing_folder_and_files(tmp_path, copy):

@@ -1,7 +1,7 @@
 """Verify a frozen policy artifact and print what it is.
 
-``ros2 run ami_swarm policy_info policies/victim`` (or a shipped policy's name:
-``policy_info adversary_ami``) exits 0 when the artifact loads (hash, observation spec and
+``ros2 run ami_swarm policy_info policies/victim`` (or a shipped policy's name, from any folder:
+``policy_info adversary_ami``, ``policy_info local/victim``) exits 0 when the artifact loads (hash, observation spec and
 format all check out) and 1 with the reason, on one line, otherwise.
 """
 
@@ -18,11 +18,11 @@ from ami_swarm.policy_runtime import PolicyError, load_policy, shipped_policy
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('folder', help='artifact folder holding policy.pt and policy.json, or a shipped '
-                        'policy\'s name (victim, adversary_ami, ...)')
+                        'policy\'s name (victim, adversary_ami, local/victim, ...)')
     parser.add_argument('--json', action='store_true', help='print the whole policy.json')
     args = parser.parse_args(argv)
     folder = Path(args.folder)
-    if not folder.exists() and folder.name == args.folder and shipped_policy(args.folder).is_dir():
+    if not folder.exists() and not folder.is_absolute() and shipped_policy(args.folder).is_dir():
         folder = shipped_policy(args.folder)
     try:
         policy = load_policy(folder)
