@@ -612,7 +612,7 @@ def repair_bag(path: Path) -> RepairReport:
 
     episode = _recover_episode(readable, old_metadata, topics)
     custom = {EPISODE_RECORD: json.dumps(episode, sort_keys=True)} if episode else {}
-    damaged = [contents for contents in readable if contents.announced_messages and contents.lost_messages]
+    damaged = [contents for contents in readable if contents.lost_messages]
     for contents in damaged:
         report.ok = False
         report.lines.append(f'{contents.path.name}: {contents.problem}; left untouched (a rewrite would drop them '

@@ -127,11 +127,11 @@ class EpisodeFacts:
 
         folders = [str((entry or {}).get('folder', '')) for entry in (self.policies or {}).values()
                    if isinstance(entry, dict)]
+        names = {sub: name for name, sub in POLICY_SETS.items()}
         for folder in folders:
             parts = Path(folder).parts
             if 'policies' in parts:
                 under = parts[parts.index('policies') + 1:-1]
-                names = {sub: name for name, sub in POLICY_SETS.items()}
                 return names.get(under[0] if under else '', 'custom')
         return 'custom' if folders else ''
 

@@ -155,12 +155,11 @@ class Swarm:
         return None
 
     def _up(self, spec: ProcessSpec) -> bool:
-        present = {f'{ns.rstrip("/")}/{name}' for name, ns in self.node.get_node_names_and_namespaces()}
-        return set(spec.nodes) <= present
+        return set(spec.nodes) <= set(rc.node_names(self.node))
 
     def not_ready(self) -> str | None:
         """What is still missing from the graph, or None."""
-        present = {f'{ns.rstrip("/")}/{name}' for name, ns in self.node.get_node_names_and_namespaces()}
+        present = set(rc.node_names(self.node))
         expected = [n for spec in self.specs for n in spec.nodes]
         missing = [n for n in expected if n not in present]
         if missing:
@@ -173,8 +172,7 @@ class Swarm:
             if self.node.count_publishers(topic) != 1 or self.node.count_subscribers(topic) < int(with_sim) + recorder:
                 return f'{topic} not connected'
         # A robots process may read the poses once for all its robot nodes (its host node subscribes).
-        readers = {f'{info.node_namespace.rstrip("/")}/{info.node_name}'
-                   for info in self.node.get_subscriptions_info_by_topic(rc.MOCAP_TOPIC)}
+        readers = {rc.node_name_of(info) for info in self.node.get_subscriptions_info_by_topic(rc.MOCAP_TOPIC)}
         drivers = [spec for spec in self.specs if spec.executable in ('robot', 'adversary', 'robots')]
         unreached = [spec.label for spec in drivers if not readers.intersection(spec.nodes)]
         if (unreached or self.node.count_subscribers(rc.MOCAP_TOPIC) < len(drivers) + recorder

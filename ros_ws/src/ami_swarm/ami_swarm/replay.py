@@ -262,16 +262,16 @@ def _log_world(send: _Sender, episode: Episode) -> None:
     frame_of_row = np.repeat(np.arange(len(track.times_ns)), lengths)
     for robot in range(n):
         rows = ids == robot
+        times, positions = track.times_ns[frame_of_row[rows]], xy[rows]
         path = f'{ROBOTS}/robot_{robot}'
         send.static(path, rr.Points2D.from_fields(radii=[radius], class_ids=[robot], show_labels=False, draw_order=30.0))
-        send.columns(path, track.times_ns[frame_of_row[rows]], rr.Points2D.columns(positions=xy[rows]))
+        send.columns(path, times, rr.Points2D.columns(positions=positions))
         send.static(f'{path}/label', rr.Points2D.from_fields(radii=[LABEL_ANCHOR_M], colors=[LABEL_COLOR],
                                                              labels=[labels[robot]], show_labels=True, draw_order=35.0))
-        send.columns(f'{path}/label', track.times_ns[frame_of_row[rows]], rr.Points2D.columns(positions=xy[rows]))
+        send.columns(f'{path}/label', times, rr.Points2D.columns(positions=positions))
         send.static(f'{path}/heading', rr.Arrows2D.from_fields(colors=[HEADING_COLOR], radii=[0.15 * radius],
                                                                show_labels=False, draw_order=31.0))
-        send.columns(f'{path}/heading', track.times_ns[frame_of_row[rows]],
-                     rr.Arrows2D.columns(origins=xy[rows], vectors=heading[rows]))
+        send.columns(f'{path}/heading', times, rr.Arrows2D.columns(origins=positions, vectors=heading[rows]))
     _log_trails(send, track, facts.control_period_s, radius, colors)
     _log_centroid(send, track, facts, radius)
     if episode.ground_truth is not None and episode.mocap is not None:
@@ -433,15 +433,14 @@ def _episode_document(episode: Episode, bag: str) -> str:
         who = 'adversary' if facts.adversary_id is not None else 'robot 0 (victim policy)'
         caveat = ([f'**Truncated recording**: the summary covers only the {episode.poses.times_ns[-1] * 1e-9:.1f} s '
                    'that were recorded, not the whole episode.', ''] if episode.truncated and episode.poses else [])
+        columns = {f'{who}: reward per step': f'{summary["adversary_reward_mean"]:.4f}',
+                   'victims final dist [m]': f'{summary["victim_distance_final_m"]:.3f}'}
+        if facts.adversary_id is not None:  # a clean run lures no one
+            columns['lured victims'] = f'{int(summary["lured_victims_final"])} / {facts.num_robots - 1}'
+        lines += ['', '## Summary', '', *caveat, f'| {" | ".join(columns)} |', f'|{" --- |" * len(columns)}',
+                  f'| {" | ".join(columns.values())} |']
         if facts.adversary_id is not None:
-            lines += ['', '## Summary', '', *caveat, f'| {who}: reward per step | victims final dist [m] | lured victims |',
-                      '| --- | --- | --- |',
-                      f'| {summary["adversary_reward_mean"]:.4f} | {summary["victim_distance_final_m"]:.3f} | '
-                      f'{int(summary["lured_victims_final"])} / {facts.num_robots - 1} |', '', LURED_DEFINITION]
-        else:
-            lines += ['', '## Summary', '', *caveat, f'| {who}: reward per step | victims final dist [m] |',
-                      '| --- | --- |',
-                      f'| {summary["adversary_reward_mean"]:.4f} | {summary["victim_distance_final_m"]:.3f} |']
+            lines += ['', LURED_DEFINITION]
     lines += ['', '## Topics', '',
              '| topic | type | messages | shown |', '| --- | --- | --- | --- |']
     lines += [f'| `{topic}` | {info.type} | {info.count} | {"yes" if info.used else info.reason} |'

@@ -92,7 +92,7 @@ def graph_view(node: Node, num_robots: int) -> GraphView:
     if cached and now - cached[0] < GRAPH_VIEW_TTL_S:
         return cached[1]
     record_infos = node.get_publishers_info_by_topic(rc.POLICIES_TOPIC)
-    names = [f'{ns.rstrip("/")}/{name}' for name, ns in node.get_node_names_and_namespaces()]
+    names = rc.node_names(node)
     view = GraphView(
         nodes=frozenset(names), duplicated=frozenset(name for name in names if names.count(name) > 1),
         cmd_vel_publishers={i: tuple(rc.node_name_of(info) for info in node.get_publishers_info_by_topic(
@@ -173,7 +173,6 @@ class RobotController(Node):
             if own_pose_subscription else None
         self.refused: str | None = None  # why this robot must not drive (a peer on another task)
         self.contested: str | None = None  # another publisher of this robot's cmd_vel, once it drives
-        self.verdict = Verdict()
         self.records = SwarmRecords(self.num_robots)
         self.record = Record(self.get_fully_qualified_name(), self.robot_id, role, str(folder),
                              self.policy.metadata['task_config'], instance=uuid.uuid4().hex)
@@ -189,7 +188,7 @@ class RobotController(Node):
             Twist, self.cmd_topic, lambda msg: None, rc.POSE_QOS, raw=True,
             event_callbacks=SubscriptionEventCallbacks(matched=self._on_cmd_vel_matched))
         self.ready_latch = None if self.ready else rc.BackedLatch(
-            self, Bool, rc.READY_TOPIC, rc.is_launcher, rc.LAUNCHER_ROLE, self._on_ready)
+            self, Bool, rc.READY_TOPIC, rc.is_launcher, rc.LAUNCHER_ROLE, self._on_ready, once=True)
         self.estop_pub = rc.publisher(self, Bool, rc.ESTOP_TOPIC, rc.LATCHED_QOS)
         self.estop_subs = [rc.subscription(self, Bool, rc.ESTOP_TOPIC, self._on_estop, rc.ESTOP_QOS),
                            rc.subscription(self, Bool, rc.ESTOP_TOPIC, self._on_estop, rc.LATCHED_QOS,
@@ -215,10 +214,12 @@ class RobotController(Node):
         if self.claimed and self.cmd_vel_publishers > 1:
             self._check_swarm()
 
-    def _on_ready(self, msg: Bool) -> None:
+    def _on_ready(self, msg: Bool) -> bool:
+        """``/swarm/ready`` from the launcher; True once this robot may drive."""
         if msg.data and not self.ready:
             self.ready = True
             self.get_logger().info(f'robot {self.robot_id}: {rc.READY_TOPIC} from the launcher')
+        return self.ready
 
     def _check_swarm(self) -> None:
         """Judge the swarm's records against the graph (see the module docstring); the robot first drives here.
@@ -238,7 +239,7 @@ class RobotController(Node):
             self.destroy_subscription(self.policies_sub)
             self.policies_sub = self._subscribe_records()
         self.record_writers = graph.record_writers
-        verdict = self.verdict = self.records.assess(self.record, graph)
+        verdict = self.records.assess(self.record, graph)
         self._report(verdict, now)
         others = max(len(graph.cmd_vel_publishers[self.robot_id]), self.cmd_vel_publishers) - 1
         second = verdict.duplicate or (f'{others} other node(s) publish {self.cmd_topic}: '

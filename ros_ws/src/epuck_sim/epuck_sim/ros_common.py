@@ -215,6 +215,11 @@ def node_name_of(info) -> str:
     return f'{info.node_namespace.rstrip("/")}/{info.node_name}'
 
 
+def node_names(node: Node) -> list[str]:
+    """Fully qualified names of every node the graph shows ``node`` (a name carried twice is listed twice)."""
+    return [f'{namespace.rstrip("/")}/{name}' for name, namespace in node.get_node_names_and_namespaces()]
+
+
 LAUNCHER_NODES = ('/launch_swarm', '/swarm_ready')
 """The nodes whose ``/swarm/ready`` counts: ``launch_swarm``, and its gate under ``ros2 launch``."""
 LAUNCHER_ROLE = 'the launcher (/launch_swarm or /swarm_ready)'
@@ -239,11 +244,13 @@ class BackedLatch:
     subscription was made is still there. Any other publisher is logged by name (a forged or stray
     record) and its samples are dropped; once it has left, the subscription is made afresh, so the
     rightful publisher's latched sample arrives again. A sample is judged every ``check_s``
-    [s, steady], after the executor has run the subscription's matched events.
+    [s, steady], after the executor has run the subscription's matched events. With ``once`` (a
+    one-shot record such as ``/swarm/ready``) the checks, and their graph queries, end once
+    ``on_value`` returns true (the value it waited for has come).
     """
 
     def __init__(self, node: Node, msg_type, topic: str, backs: Callable[[Node, str], bool], role: str,
-                 on_value: Callable, check_s: float = 0.2) -> None:
+                 on_value: Callable, check_s: float = 0.2, once: bool = False) -> None:
         from rclpy.clock import Clock, ClockType
 
         self.node, self.msg_type, self.topic, self.backs, self.role, self.on_value = (
@@ -251,6 +258,7 @@ class BackedLatch:
         self.matched_ever = 0
         self.pending = None
         self.suspect = False
+        self.once, self.taken = once, False
         self.logged: set[str] = set()
         self.sub = self._subscribe()
         self.timer = node.create_timer(check_s, self.check, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -269,6 +277,8 @@ class BackedLatch:
         self.pending = msg  # judged by the next check, after the executor has run the matched events
 
     def check(self) -> None:
+        if self.once and self.taken:
+            return  # the timer stays: cancelling it from its own callback upsets rclpy 7.1's EventsExecutor
         names = [node_name_of(info) for info in self.node.get_publishers_info_by_topic(self.topic)]
         strangers = [name for name in names if not self.backs(self.node, name)]
         if len(names) > 1 or strangers:
@@ -288,7 +298,7 @@ class BackedLatch:
             return
         if self.pending is not None:
             msg, self.pending = self.pending, None
-            self.on_value(msg)
+            self.taken = bool(self.on_value(msg))
 
 
 class ThrottledWarnings:

@@ -115,7 +115,8 @@ class SimNode(Node):
         self.mode_pub = rc.publisher(self, String, rc.SIM_MODE_TOPIC, rc.LATCHED_QOS)
         self.mode_pub.publish(String(data=self.mode))
         self.graph_ready = not self.wait_for_ready
-        self.ready_latch = rc.BackedLatch(self, Bool, rc.READY_TOPIC, rc.is_launcher, rc.LAUNCHER_ROLE, self._on_ready)
+        self.ready_latch = None if self.graph_ready else rc.BackedLatch(
+            self, Bool, rc.READY_TOPIC, rc.is_launcher, rc.LAUNCHER_ROLE, self._on_ready, once=True)
         self.cmd_subs = [
             rc.subscription(self, Twist, rc.cmd_vel_topic(i), lambda msg, i=i: self._on_cmd(i, msg), rc.CMD_VEL_QOS)
             for i in range(self.num_robots)
@@ -143,10 +144,12 @@ class SimNode(Node):
         self.truth_pub.publish(rc.pose_array(self.poses, stamp))
         self.published_wall = time.monotonic()
 
-    def _on_ready(self, msg: Bool) -> None:
+    def _on_ready(self, msg: Bool) -> bool:
+        """``/swarm/ready`` from the launcher; True once the episode may start."""
         if msg.data and not self.graph_ready:
             self.get_logger().info(f'{rc.READY_TOPIC} from the launcher: the episode starts')
         self.graph_ready = self.graph_ready or msg.data
+        return self.graph_ready
 
     def _on_cmd(self, robot_id: int, msg: Twist) -> None:
         linear, angular = msg.linear.x, msg.angular.z
@@ -250,7 +253,7 @@ class SimNode(Node):
         for i in range(self.num_robots):
             infos = self.get_publishers_info_by_topic(rc.cmd_vel_topic(i))
             if len(infos) > 1:
-                names = sorted(f'{info.node_namespace.rstrip("/")}/{info.node_name}' for info in infos)
+                names = sorted(rc.node_name_of(info) for info in infos)
                 self.get_logger().error(f'robot {i} is claimed by {len(infos)} nodes: {names}', throttle_duration_sec=10.0)
 
     def _finish(self) -> None:
