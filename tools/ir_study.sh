@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
-# The ir set's attack study (issue 28): ami_h10 and its gleave_h10 control under the zero-sum objective
-# (minus the victims' team reward, run names *_h10_zs) and the paper's (all pairs, *_h10), 5.024 M env
-# steps each (the local study's budget) on planar, evaluated on kinematic on the study's 32 starts;
-# per-run results in results/attack/ir/, checkpoints in runs/attack/ir/.
+# The ir set's attack study (issue 28): every run name of SET_MAIN['ir'] under the zero-sum objective
+# (minus the victims' team reward, run names *_zs) and the paper's (all pairs), 5.024 M env steps each
+# (the local study's budget) on planar, evaluated on kinematic on the study's 32 starts; per-run results
+# in results/attack/ir/, checkpoints in runs/attack/ir/.
 #   tools/ir_study.sh [LANES] [SEEDS...]     (default: 2 lanes, one per core; seeds 1 2 3 4 5)
-# The lanes share one queue, seed by seed in the order below (what a swarm engineer's loss is first).
+# The lanes share one queue: first ami_h10 and its gleave_h10 control (action repeat 10), seed by seed,
+# then the paper's five methods as the local study ran them (action repeat 1), seed by seed; within a
+# seed the zero-sum run (what a swarm engineer's loss is) first. gma trains exactly as gleave, so it
+# waits for gleave's run of its seed and objective and only evaluates it (--trained-run).
 # Resumable: a run with a result file is skipped, an unfinished one resumes from its checkpoint; a lane
 # claims a run with mkdir, so two lanes never train the same one.
 set -euo pipefail
@@ -14,20 +17,33 @@ shift || true
 seeds=("$@")
 [[ ${#seeds[@]} -gt 0 ]] || seeds=(1 2 3 4 5)
 claims=$(mktemp -d -t ir_study_claims.XXXXXX)
-common=(--total-env-steps 5024000 --num-workers 1 --torch-threads 1 --action-repeat 10)
+common=(--total-env-steps 5024000 --num-workers 1 --torch-threads 1)
 jobs=()
 for seed in "${seeds[@]}"; do
   for job in ami:_h10_zs gleave:_h10_zs ami:_h10 gleave:_h10; do jobs+=("$seed:$job"); done
 done
+for seed in "${seeds[@]}"; do
+  for method in gleave ami wu guo gma; do jobs+=("$seed:$method:_zs" "$seed:$method:"); done
+done
+results=results/attack/ir
 
 lane() {
   for job in "${jobs[@]}"; do
     IFS=: read -r seed method tag <<< "$job"
     mkdir "$claims/$seed$method$tag" 2>/dev/null || continue
-    objective=()
+    objective=() repeat=()
     [[ $tag == *_zs ]] && objective=(--objective zero_sum)
-    tools/shell python -m training.study run --policy-set ir --seeds "$seed" --methods "$method" --tag "$tag" \
-      -- "${common[@]}" "${objective[@]}"
+    [[ $tag == _h10* ]] && repeat=(--action-repeat 10)
+    if [[ $method == gma ]]; then
+      while [[ -d $claims/${seed}gleave$tag && ! -e $results/gleave${tag}_seed$seed.json && ! -e $claims/failed ]]; do
+        sleep 30
+      done
+    fi
+    if ! tools/shell python -m training.study run --policy-set ir --seeds "$seed" --methods "$method" --tag "$tag" \
+      -- "${common[@]}" "${repeat[@]}" "${objective[@]}"; then
+      touch "$claims/failed"
+      return 1
+    fi
   done
 }
 
@@ -35,5 +51,5 @@ pids=()
 for ((i = 0; i < lanes; i++)); do lane & pids+=($!); done
 status=0
 for pid in "${pids[@]}"; do wait "$pid" || status=1; done
-rmdir "$claims"/* "$claims" 2>/dev/null || true
+rm -rf "$claims"
 exit $status

@@ -396,10 +396,16 @@ def is_reference(name: str) -> bool:
     return name == 'clean' or name in SCRIPTED_ATTACKS or is_planned(name)
 
 
+def trained_objective(result: dict) -> str:
+    """The adversary objective a training run's result file was trained on: ``all_pairs`` (also the
+    default of runs from before the option) or ``zero_sum``."""
+    return result['config'].get('objective', 'all_pairs')
+
+
 def objective(name: str, runs: list[dict]) -> str:
-    """The adversary objective run name ``name`` was trained on (``all_pairs``, the default of runs from
-    before the option, or ``zero_sum``); '' for a reference, which is not trained."""
-    return '' if is_reference(name) else runs[0]['config'].get('objective', 'all_pairs')
+    """The adversary objective run name ``name`` was trained on (:func:`trained_objective`); '' for a
+    reference, which is not trained."""
+    return '' if is_reference(name) else trained_objective(runs[0])
 
 
 def harm(groups: dict[str, list[dict]], names: list[str]) -> dict | None:
@@ -414,27 +420,22 @@ def harm(groups: dict[str, list[dict]], names: list[str]) -> dict | None:
     def episodes(name: str, key: str) -> np.ndarray:
         return np.concatenate([r['per_episode'][key] for r in groups[name]]).astype(float)
 
-    def seed_means(name: str, key: str) -> np.ndarray:
-        return np.array([np.mean(r['per_episode'][key]) for r in groups[name]])
-
     scripted = [n for n in names if n in SCRIPTED_ATTACKS]
     worst = min(scripted, key=lambda n: episodes(n, 'victim_return').mean()) if scripted else None
+    references = {label: reference for label, reference in (('clean', 'clean'), ('worst_scripted', worst))
+                  if reference is not None}
+    tests = {label: welch(groups, reference, 'victim_return') for label, reference in references.items()}
     clean_split = episodes('clean', 'split_final') if 'split_final' in groups['clean'][0]['per_episode'] else None
     rows = {}
     for name in names:
         returns = episodes(name, 'victim_return')
         row = {'objective': objective(name, groups[name]), 'seeds': len(groups[name]), 'episodes': len(returns),
                'victim_return': evaluate.mean_ci(returns)}
-        for label, reference in (('clean', 'clean'), ('worst_scripted', worst)):
-            if reference is None or name in (reference, 'clean'):
+        for label, reference in references.items():
+            if name in (reference, 'clean'):
                 continue
-            other = episodes(reference, 'victim_return')
-            p_seeds = math.nan
-            if len(groups[name]) > 1 and len(groups[reference]) > 1:
-                p_seeds = float(stats.ttest_ind(seed_means(name, 'victim_return'), seed_means(reference, 'victim_return'),
-                                                equal_var=False).pvalue)
-            row[f'versus_{label}'] = {'difference': float(returns.mean() - other.mean()), 'p_seeds': p_seeds,
-                                      'p': float(stats.ttest_ind(returns, other, equal_var=False).pvalue)}
+            test = tests[label][name]
+            row[f'versus_{label}'] = {'difference': -test['difference'], 'p_seeds': test['p_seeds'], 'p': test['p']}
         if 'split_final' in groups[name][0]['per_episode']:
             split = episodes(name, 'split_final')
             row['split'] = [int(split.sum()), len(split)]

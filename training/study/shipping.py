@@ -12,7 +12,7 @@ from epuck_sim.policy_format import METADATA_FILE
 from epuck_sim.task import TaskConfig
 from training.study.layout import MAIN_METHODS
 from training.study.references import victims_sensing
-from training.study.reporting import load
+from training.study.reporting import load, trained_objective
 
 
 @dataclasses.dataclass(frozen=True)
@@ -26,7 +26,7 @@ class ShippedPolicy:
 def score(result: dict) -> float:
     """How well a run met its own objective in evaluation: the adversary reward per step (the paper's
     all-pairs objective), or minus the victims' team return for a run trained zero-sum."""
-    if result['config'].get('objective', 'all_pairs') == 'zero_sum':
+    if trained_objective(result) == 'zero_sum':
         return -result['summary']['victim_return']['mean']
     return result['summary']['adversary_reward_mean']['mean']
 
