@@ -353,6 +353,48 @@ def test_report_readme_copies_the_glance_table_between_the_sets_markers_and_noth
     assert unmarked.read_text() == 'no markers here\n', 'a refused README is left as it was'
 
 
+def test_report_readme_copies_what_the_swarm_loses_where_the_readme_marks_it(tmp_path):
+    write_harm_result(tmp_path, 'clean', 0, [-180.0, -182.0, -184.0], [0, 0, 0])
+    write_harm_result(tmp_path, 'lure', 0, [-185.0, -190.0, -200.0], [0, 1, 0])
+    write_harm_result(tmp_path, 'ami_h10_zs', 1, [-181.0, -183.0, -182.0], [0, 0, 0], 'zero_sum')
+    begin, end = reporting.readme_markers('what-the-swarm-loses:ir')
+    readme = tmp_path / 'README.md'
+    readme.write_text(f'intro\n{begin}\n| stale |\n{end}\noutro\n')
+    assert cli.main(['report', '--policy-set', 'ir', '--results', str(tmp_path), '--readme', str(readme)]) == 0
+    table = reporting.section_table((tmp_path / 'report.md').read_text(), 'What the swarm loses')
+    assert table.startswith("| robot 0 | objective | seeds | victims' team return |") and '| ami_h10_zs | zero-sum | 1 |' in table
+    assert readme.read_text() == f'intro\n{begin}\n\n{table}\n\n{end}\noutro\n', 'only the marked table, no glance table'
+    twice = tmp_path / 'twice.md'
+    twice.write_text(f'{begin}\n{end}\n{begin}\n{end}\n')
+    with pytest.raises(SystemExit, match='needs one'):
+        cli.main(['report', '--policy-set', 'ir', '--results', str(tmp_path), '--readme', str(twice)])
+    assert twice.read_text() == f'{begin}\n{end}\n{begin}\n{end}\n', 'a refused README is left as it was'
+
+
+def test_section_table_takes_the_first_table_of_its_own_section_only():
+    markdown = '# Top\n\n| a |\n\n## At a glance\n\ntext\n\n| b |\n|---|\n| 1 |\n\nlater\n\n| c |\n## Next\n| d |\n'
+    assert reporting.section_table(markdown, 'At a glance') == '| b |\n|---|\n| 1 |'
+    assert reporting.section_table(markdown, 'Top') == '| a |'
+    with pytest.raises(ValueError, match='no "Missing" section'):
+        reporting.section_table(markdown, 'Missing')
+    with pytest.raises(ValueError, match='has no table'):
+        reporting.section_table('## Empty\n\nno table\n## Next\n| d |\n', 'Empty')
+
+
+def test_the_readmes_ir_tables_are_the_committed_reports():
+    """The README shows the ir study's "What the swarm loses" table and the sets' one-line-per-set table as
+    results/attack/ir/report.md and results/attack/sets.md have them (``report --readme``, ``sets --readme``)."""
+    from training.study import sets
+
+    root = Path(__file__).resolve().parents[1]
+    readme = (root / 'README.md').read_text()
+    for (begin, end), markdown, heading in (
+            (reporting.readme_markers('what-the-swarm-loses:ir'), root / 'results/attack/ir/report.md', 'What the swarm loses'),
+            (sets.README_MARKERS, root / 'results/attack/sets.md', sets.TITLE)):
+        shown = readme.split(begin, 1)[1].split(end, 1)[0].strip()
+        assert shown == reporting.section_table(markdown.read_text(), heading)
+
+
 def test_the_readmes_local_study_table_is_the_committed_reports():
     """The README shows the local study's "At a glance" table as results/attack/local/report.md has it
     (`training.study report --policy-set local --readme README.md` copies it)."""
@@ -476,6 +518,17 @@ def test_the_sets_table_puts_each_sets_strongest_attack_against_its_clean_swarm(
         ['| flee', '| lure', '| plan_split_wide'], 'scripted, then learned, then the planners'
     with pytest.raises(SystemExit, match='no set has a clean reference'):
         sets.write(tmp_path / 'none', {'ir': (tmp_path / 'empty', Path('ir'))})
+    readme = tmp_path / 'README.md'
+    begin, end = sets.README_MARKERS
+    readme.write_text(f'before\n{begin}\n{end}\nafter\n')
+    sets.sync_readme(readme, markdown)
+    assert readme.read_text() == f'before\n{begin}\n\n{reporting.section_table(markdown, sets.TITLE)}\n\n{end}\nafter\n'
+    assert ir_row in readme.read_text() and 'Every attack against every set' not in readme.read_text()
+    unmarked = tmp_path / 'other.md'
+    unmarked.write_text('no markers\n')
+    with pytest.raises(SystemExit, match='sets'):
+        sets.sync_readme(unmarked, markdown)
+    assert unmarked.read_text() == 'no markers\n'
 
 
 def test_ship_exports_a_zero_sum_run_on_its_objective_and_by_the_victims_loss(tmp_path):

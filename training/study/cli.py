@@ -47,8 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     report_parser.add_argument('--main', nargs='+', default=None,
                                help="run names of the main comparison (default: the set's shipped methods and controls)")
     report_parser.add_argument('--readme', type=Path, default=None,
-                               help='also copy the "At a glance" table into this file, between its at-a-glance '
-                                    'markers for the set (README.md)')
+                               help='also copy the report\'s "At a glance" and "What the swarm loses" tables into '
+                                    'this file (README.md), each between its markers for the set where it has them')
     clean_parser = sub.add_parser('clean', help='evaluate the no-attack reference (robot 0 runs the victim policy)')
     clean_parser.add_argument('--results', type=Path, default=None)
     clean_parser.add_argument('--victims', type=Path, default=None)
@@ -85,12 +85,17 @@ def main(argv: list[str] | None = None) -> int:
     sets_parser = sub.add_parser('sets', help='the attack suite against every policy set side by side')
     sets_parser.add_argument('--out', type=Path, default=Path('results/attack/sets'),
                              help='writes OUT.md and OUT.json (default results/attack/sets)')
+    sets_parser.add_argument('--readme', type=Path, default=None,
+                             help="also copy the one-line-per-set table into this file, between its sets markers")
     for sub_parser in (run_parser, report_parser, clean_parser, scripted_parser, planned_parser, ship_parser):
         sub_parser.add_argument('--policy-set', choices=list(POLICY_SETS), default='global',
                                 help='global: results/attack, runs/attack, policies/; local: their local/ subfolders')
     args = parser.parse_args(argv)
     if args.command == 'sets':
-        print(sets.write(args.out))
+        markdown = sets.write(args.out)
+        if args.readme is not None:
+            sets.sync_readme(args.readme, markdown)
+        print(markdown)
         return 0
     results, runs, policies = SET_FOLDERS[args.policy_set]
     main_methods = tuple(getattr(args, 'main', None) or (*SET_MAIN[args.policy_set], *SET_CONTROLS[args.policy_set]))

@@ -5,8 +5,10 @@ comparisons with the best scripted reference and the privileged planner, the fig
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -738,27 +740,63 @@ def _power_lines(power: list[dict]) -> list[str]:
     return lines
 
 
+README_SECTIONS = {'at-a-glance': 'At a glance', 'what-the-swarm-loses': 'What the swarm loses'}
+"""README marker name -> the report section whose table ``report --readme`` copies there"""
+
+
+def section_table(markdown: str, heading: str) -> str:
+    """The first table (the consecutive lines that start with ``|``) of ``markdown``'s section ``heading``
+    (a ``#`` or ``##`` heading), up to the next section."""
+    parts = re.split(rf'^#{{1,2}} {re.escape(heading)}$', markdown, maxsplit=1, flags=re.M)
+    if len(parts) < 2:
+        raise ValueError(f'the report has no "{heading}" section')
+    section = re.split(r'^#{1,2} ', parts[1], maxsplit=1, flags=re.M)[0].splitlines()
+    first = next((i for i, line in enumerate(section) if line.startswith('|')), len(section))
+    table = list(itertools.takewhile(lambda line: line.startswith('|'), section[first:]))
+    if not table:
+        raise ValueError(f'the "{heading}" section has no table')
+    return '\n'.join(table)
+
+
 def glance_table(report_markdown: str) -> str:
-    """The table of a report's "At a glance" section (the lines that start with ``|``)."""
-    section = report_markdown.split('## At a glance', 1)
-    if len(section) < 2:
-        raise ValueError('the report has no "## At a glance" section')
-    return '\n'.join(line for line in section[1].split('\n## ', 1)[0].splitlines() if line.startswith('|'))
+    """The table of a report's "At a glance" section."""
+    return section_table(report_markdown, README_SECTIONS['at-a-glance'])
+
+
+def readme_markers(name: str, command: str = 'training.study report --readme') -> tuple[str, str]:
+    """The comment lines around a README's copy of table ``name``, the first naming the command that fills it."""
+    return f'<!-- {name} ({command}) -->', f'<!-- /{name} -->'
 
 
 def glance_markers(policy_set: str) -> tuple[str, str]:
     """The comment lines around a README's copy of a set's "At a glance" table."""
-    return f'<!-- at-a-glance:{policy_set} (training.study report --readme) -->', f'<!-- /at-a-glance:{policy_set} -->'
+    return readme_markers(f'at-a-glance:{policy_set}')
+
+
+def copy_table(text: str, markers: tuple[str, str], table: str) -> str:
+    """``text`` with what lies between its one pair of ``markers`` replaced by ``table``; ValueError without them."""
+    begin, end = markers
+    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
+        raise ValueError(f'needs one {begin!r} line and, after it, one {end!r} line around the table')
+    head, rest = text.split(begin, 1)
+    return f'{head}{begin}\n\n{table}\n\n{end}{rest.split(end, 1)[1]}'
 
 
 def sync_readme(readme: Path, policy_set: str, report_markdown: str) -> None:
-    """Replace the table between ``readme``'s :func:`glance_markers` with the report's "At a glance" table."""
-    begin, end = glance_markers(policy_set)
+    """Copy each report table that ``readme`` has markers for (:data:`README_SECTIONS`, the set's
+    :func:`readme_markers`) between them; a README with none of them is refused and left as it was."""
     text = readme.read_text()
-    if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
-        raise SystemExit(f'{readme}: needs one {begin!r} line and, after it, one {end!r} line around the table')
-    head, rest = text.split(begin, 1)
-    readme.write_text(f'{head}{begin}\n\n{glance_table(report_markdown)}\n\n{end}{rest.split(end, 1)[1]}')
+    names = [f'{name}:{policy_set}' for name in README_SECTIONS]
+    found = [(name, heading) for name, heading in zip(names, README_SECTIONS.values())
+             if readme_markers(name)[0] in text]
+    if not found:
+        raise SystemExit(f'{readme}: has none of the markers {", ".join(readme_markers(n)[0] for n in names)}')
+    try:
+        for name, heading in found:
+            text = copy_table(text, readme_markers(name), section_table(report_markdown, heading))
+    except ValueError as error:
+        raise SystemExit(f'{readme}: {error}') from error
+    readme.write_text(text)
 
 
 def _welch_table(tests: dict[str, dict[str, float]], names: list[str], reference: str = 'AMI') -> list[str]:

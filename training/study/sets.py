@@ -15,7 +15,7 @@ from pathlib import Path
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
 from training.study.layout import SET_CONTROLS, SET_FOLDERS, SET_MAIN, is_planned
 from training.study.references import victims_sensing
-from training.study.reporting import _without_nan, harm, interval, is_reference, load
+from training.study.reporting import _without_nan, copy_table, harm, interval, is_reference, load, readme_markers, section_table
 
 
 def describe_sensing(sensing: dict) -> str:
@@ -63,10 +63,15 @@ def across_sets(folders: dict[str, tuple[Path, Path]]) -> dict:
     return out
 
 
+TITLE = 'The attack suite against the three victim designs'
+README_MARKERS = readme_markers('sets', 'training.study sets --readme')
+"""the comment lines around a README's copy of the one-line-per-set table"""
+
+
 def sets_markdown(table: dict) -> str:
     """The side-by-side report: one line per set, then the whole suite against every set."""
     names = list(table)
-    lines = ['# The attack suite against the three victim designs', '',
+    lines = [f'# {TITLE}', '',
              "The victims' own team return under each set's strongest attack, against the clean swarm's (higher is "
              "better for the victims; Welch's p over evaluation episodes; the share is of the clean return, since "
              "each set's return is on its own reward), and the episodes that end split (≥ 2 groups at the comm "
@@ -114,6 +119,15 @@ def write(out: Path, folders: dict[str, tuple[Path, Path]] | None = None) -> str
     out.with_suffix('.md').write_text(markdown)
     out.with_suffix('.json').write_text(json.dumps(_without_nan(table), indent=2, allow_nan=False) + '\n')
     return markdown
+
+
+def sync_readme(readme: Path, markdown: str) -> None:
+    """Copy the one-line-per-set table of ``markdown`` (:func:`sets_markdown`) into ``readme`` between its
+    :data:`README_MARKERS`; a README without them is refused and left as it was."""
+    try:
+        readme.write_text(copy_table(readme.read_text(), README_MARKERS, section_table(markdown, TITLE)))
+    except ValueError as error:
+        raise SystemExit(f'{readme}: {error}') from error
 
 
 def _loss(row: dict) -> str:
