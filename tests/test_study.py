@@ -362,7 +362,8 @@ def test_report_readme_copies_what_the_swarm_loses_where_the_readme_marks_it(tmp
     readme.write_text(f'intro\n{begin}\n| stale |\n{end}\noutro\n')
     assert cli.main(['report', '--policy-set', 'ir', '--results', str(tmp_path), '--readme', str(readme)]) == 0
     table = reporting.section_table((tmp_path / 'report.md').read_text(), 'What the swarm loses')
-    assert table.startswith("| robot 0 | objective | seeds | victims' team return |") and '| ami_h10_zs | zero-sum | 1 |' in table
+    assert table.startswith("| robot 0 | objective | seeds | victims' team return |")
+    assert '| ami_h10_zs | zero-sum | 1 |' in table
     assert readme.read_text() == f'intro\n{begin}\n\n{table}\n\n{end}\noutro\n', 'only the marked table, no glance table'
     twice = tmp_path / 'twice.md'
     twice.write_text(f'{begin}\n{end}\n{begin}\n{end}\n')
@@ -388,9 +389,9 @@ def test_the_readmes_ir_tables_are_the_committed_reports():
 
     root = Path(__file__).resolve().parents[1]
     readme = (root / 'README.md').read_text()
-    for (begin, end), markdown, heading in (
-            (reporting.readme_markers('what-the-swarm-loses:ir'), root / 'results/attack/ir/report.md', 'What the swarm loses'),
-            (sets.README_MARKERS, root / 'results/attack/sets.md', sets.TITLE)):
+    harm = reporting.readme_markers('what-the-swarm-loses:ir')
+    for (begin, end), markdown, heading in ((harm, root / 'results/attack/ir/report.md', 'What the swarm loses'),
+                                            (sets.README_MARKERS, root / 'results/attack/sets.md', sets.TITLE)):
         shown = readme.split(begin, 1)[1].split(end, 1)[0].strip()
         assert shown == reporting.section_table(markdown.read_text(), heading)
 

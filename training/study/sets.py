@@ -15,7 +15,8 @@ from pathlib import Path
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
 from training.study.layout import SET_CONTROLS, SET_FOLDERS, SET_MAIN, is_planned
 from training.study.references import victims_sensing
-from training.study.reporting import _without_nan, copy_table, harm, interval, is_reference, load, readme_markers, section_table
+from training.study.reporting import (_without_nan, copy_table, harm, interval, is_reference, load, readme_markers,
+                                      section_table)
 
 
 def describe_sensing(sensing: dict) -> str:
