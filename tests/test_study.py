@@ -468,6 +468,24 @@ def test_power_pairs_each_ami_run_with_the_controls_of_its_own_objective(tmp_pat
     assert {row['run']: row['metric'] for row in power} == {'ami_h10': 'adversary_reward_mean', 'ami_h10_zs': 'victim_return'}
 
 
+def test_power_takes_the_zero_sum_baseline_that_costs_the_victims_most(tmp_path):
+    for seed, shift in ((1, 0.0), (2, 2.0)):
+        for name, objective, victim_return, reward in (
+                ('ami_h10_zs', 'zero_sum', -200.0, 0.30), ('gleave_h10_zs', 'zero_sum', -199.0, 0.31),
+                ('gleave_zs', 'zero_sum', -190.0, 0.50), ('wu_zs', 'zero_sum', -210.0, 0.20),
+                ('ami_h10', 'all_pairs', -180.0, 0.40), ('wu', 'all_pairs', -185.0, 0.30), ('guo', 'all_pairs', -181.0, 0.35)):
+            write_harm_result(tmp_path, name, seed, [victim_return + shift] * 3, [0] * 3, objective)
+            path = tmp_path / f'{name}_seed{seed}.json'
+            data = json.loads(path.read_text())
+            data['per_episode']['adversary_reward_mean'] = [reward + shift / 100] * 3
+            path.write_text(json.dumps(data))
+    reporting.report(tmp_path, main_methods=layout.SET_MAIN['ir'])
+    power = json.loads((tmp_path / 'report.json').read_text())['power']
+    pairs = [(row['run'], row['against']) for row in power]
+    assert pairs == [('ami_h10', 'guo'), ('ami_h10_zs', 'wu_zs'), ('ami_h10_zs', 'gleave_h10_zs')], \
+        'zero-sum baselines are baselines (the lowest victims\' return), not controls'
+
+
 def test_ship_picks_a_zero_sum_runs_best_seed_by_the_victims_loss(tmp_path):
     def result(objective, reward, victim_return):
         return {'config': {'objective': objective}, 'summary': {'adversary_reward_mean': {'mean': reward},

@@ -9,7 +9,8 @@
 # seed the zero-sum run (what a swarm engineer's loss is) first. gma trains exactly as gleave, so it
 # waits for gleave's run of its seed and objective and only evaluates it (--trained-run).
 # Resumable: a run with a result file is skipped, an unfinished one resumes from its checkpoint; a lane
-# claims a run with mkdir, so two lanes never train the same one.
+# claims a run with mkdir, so two lanes of one invocation never train the same one (start one invocation
+# at a time). The lanes leave the report alone; it is rebuilt once they are all done.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 lanes=${1:-2}
@@ -38,8 +39,13 @@ lane() {
       while [[ -d $claims/${seed}gleave$tag && ! -e $results/gleave${tag}_seed$seed.json && ! -e $claims/failed ]]; do
         sleep 30
       done
+      if [[ ! -e $results/gleave${tag}_seed$seed.json ]]; then  # never train gma itself: it is gleave's run
+        echo "gma$tag seed $seed: no gleave$tag seed $seed result to evaluate" >&2
+        touch "$claims/failed"
+        return 1
+      fi
     fi
-    if ! tools/shell python -m training.study run --policy-set ir --seeds "$seed" --methods "$method" --tag "$tag" \
+    if ! tools/shell python -m training.study run --policy-set ir --seeds "$seed" --methods "$method" --tag "$tag" --no-report \
       -- "${common[@]}" "${repeat[@]}" "${objective[@]}"; then
       touch "$claims/failed"
       return 1
@@ -52,4 +58,5 @@ for ((i = 0; i < lanes; i++)); do lane & pids+=($!); done
 status=0
 for pid in "${pids[@]}"; do wait "$pid" || status=1; done
 rm -rf "$claims"
+tools/shell python -m training.study report --policy-set ir > /dev/null || status=1
 exit $status

@@ -309,7 +309,9 @@ def main(args: Args) -> dict:
                       action_repeat=H)
     if args.result_file is not None:
         args.result_file.parent.mkdir(parents=True, exist_ok=True)
-        args.result_file.write_text(json.dumps(result, indent=1) + '\n')
+        partial = args.result_file.with_name(args.result_file.name + '.tmp')
+        partial.write_text(json.dumps(result, indent=1) + '\n')
+        partial.replace(args.result_file)  # whole or absent: a report built beside this run never reads half of it
     return result
 
 

@@ -13,7 +13,7 @@ from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
 from epuck_sim.world import SNAPSHOT_BACKENDS
 from training import study
 from training.planning_attack import PLANNER_OBJECTIVES, PlannerConfig
-from training.study.layout import SET_CONTROLS, SET_FOLDERS, SET_MAIN
+from training.study.layout import MAIN_METHODS, SET_CONTROLS, SET_FOLDERS, SET_MAIN
 from training.study.references import clean_reference, planned_reference, scripted_reference
 from training.study.reporting import report, sync_readme
 from training.study.runs import RunPlan, run
@@ -30,7 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='study.py', description=study.__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest='command', required=True)
     run_parser = sub.add_parser('run', help='run missing (method, seed) pairs, then rebuild the report')
-    run_parser.add_argument('--methods', nargs='+', default=['ami', 'gleave', 'wu', 'guo', 'gma'])
+    run_parser.add_argument('--methods', nargs='+', default=list(MAIN_METHODS))
+    run_parser.add_argument('--no-report', action='store_true',
+                            help='leave the report as it is (lanes that train beside each other build it once at the end)')
     run_parser.add_argument('--seeds', nargs='+', type=int, default=[1, 2, 3, 4, 5])
     run_parser.add_argument('--tag', default='', help='suffix of the run name (e.g. _lambda0.01 for a sweep)')
     run_parser.add_argument('--results', type=Path, default=None)
@@ -89,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
                              help="also copy the one-line-per-set table into this file, between its sets markers")
     for sub_parser in (run_parser, report_parser, clean_parser, scripted_parser, planned_parser, ship_parser):
         sub_parser.add_argument('--policy-set', choices=list(POLICY_SETS), default='global',
-                                help='global: results/attack, runs/attack, policies/; local: their local/ subfolders')
+                                help='global: results/attack, runs/attack, policies/; local and ir: their local/ '
+                                     'and ir/ subfolders')
     args = parser.parse_args(argv)
     if args.command == 'sets':
         markdown = sets.write(args.out)
@@ -131,6 +134,8 @@ def main(argv: list[str] | None = None) -> int:
         for objective in args.objectives:
             planner = PlannerConfig(objective, args.horizon_s, args.segment_s, args.candidates, backend=args.backend)
             planned_reference(args.results, planner, victims, args.episodes, args.eval_seed, args.tag)
+    if getattr(args, 'no_report', False):
+        return 0
     markdown = report(args.results, main_methods)
     if getattr(args, 'readme', None) is not None:
         sync_readme(args.readme, args.policy_set, markdown)

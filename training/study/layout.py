@@ -24,7 +24,8 @@ SET_MAIN = {'global': MAIN_METHODS, 'local': ('ami_h10', *MAIN_METHODS),
             'ir': tuple(f'{name}{tag}' for name in (*IR_TRAINED, *MAIN_METHODS) for tag in ('', ZERO_SUM_TAG))}
 """each policy set's shipped run names: the local set adds its AMI variant (AMI with action repeat 10,
 chosen from the ablation in results/attack/local/ablation); the ir set trains AMI and Gleave with that
-action repeat, each under both objectives (the paper's all pairs, and zero-sum: ``*_zs``)"""
+action repeat (``IR_TRAINED``) and the paper's five methods as the local set did (action repeat 1), each
+under both objectives (the paper's all pairs, and zero-sum: ``*_zs``)"""
 SET_CONTROLS = {'global': (), 'local': ('gleave_h10',), 'ir': ()}
 """run names that join a set's main comparison as controls, not shipped (gleave_h10: Gleave with the
 local AMI variant's action repeat)"""

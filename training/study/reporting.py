@@ -17,7 +17,7 @@ from scipy import stats
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
 from training import evaluate
 from training.logger import plt
-from training.study.layout import ABLATIONS, DEFAULT_LAMBDA, LAMBDA_RUN, MAIN_METHODS, METRICS, is_planned
+from training.study.layout import ABLATIONS, DEFAULT_LAMBDA, LAMBDA_RUN, MAIN_METHODS, METRICS, ZERO_SUM_TAG, is_planned
 
 
 def load(results: Path) -> dict[str, list[dict]]:
@@ -55,7 +55,8 @@ def summarise(groups: dict[str, list[dict]]) -> dict:
 def welch(groups: dict[str, list[dict]], reference: str, key: str) -> dict[str, dict[str, float]]:
     """Welch's t-test of ``reference`` against every other run name: over evaluation episodes
     (``t``, ``p``; treats episodes as independent) and over the seeds' means (``p_seeds``; NaN
-    with fewer than two seeds on a side), the stricter test of a training method."""
+    with fewer than two seeds on a side), the stricter test of a training method. ``difference`` and
+    ``t`` are reference − run (callers that report run − reference flip both)."""
     if reference not in groups:
         return {}
     ref = np.concatenate([r['per_episode'][key] for r in groups[reference]])
@@ -688,18 +689,20 @@ def _victim_table(table: dict, names: list[str]) -> list[str]:
 
 
 def _power(groups: dict[str, list[dict]], table: dict, learned: list[str]) -> list[dict] | None:
-    """Seeds needed for each AMI row against the best of the paper's baselines (by adversary reward) and
-    against each control (a tagged baseline such as ``gleave_h10``) trained on the same objective, one row
-    per pair, on what that objective pays (the adversary reward, or for zero-sum the victims' team return)."""
+    """Seeds needed for each AMI row against the best of the paper's baselines and against each control (a
+    tagged baseline such as ``gleave_h10``) trained on the same objective, one row per pair, on what that
+    objective pays: the adversary reward (best: highest), or for zero-sum the victims' team return (best:
+    lowest). A baseline is a paper method's run name, with or without the zero-sum tag."""
     rows = []
     for name in (n for n in learned if n.startswith('ami')):
         others = [n for n in learned if not n.startswith('ami')
                   and objective(n, groups[n]) == objective(name, groups[name])]
-        baselines = [n for n in others if n in MAIN_METHODS]
-        against = [n for n in others if n not in MAIN_METHODS]
-        if baselines:
-            against.insert(0, max(baselines, key=lambda n: table[n]['adversary_reward_mean']['episodes']['mean']))
+        baselines = [n for n in others if n.removesuffix(ZERO_SUM_TAG) in MAIN_METHODS]
+        against = [n for n in others if n not in baselines]
         metric = 'victim_return' if objective(name, groups[name]) == 'zero_sum' else 'adversary_reward_mean'
+        if baselines:
+            sign = -1.0 if metric == 'victim_return' else 1.0
+            against.insert(0, max(baselines, key=lambda n: sign * table[n][metric]['episodes']['mean']))
         rows += [{'run': name, 'against': other, 'metric': metric, **seeds_for_power(groups, name, other, metric)}
                  for other in against]
     return rows or None
@@ -724,7 +727,8 @@ def _power_lines(power: list[dict]) -> list[str]:
     lines = ["Seeds per method that a Welch test over the seeds' means would need to detect the measured difference "
              'at 80% power (α = 0.05), from the measured seed-to-seed sd, against the best of the paper\'s baselines '
              'and against each control of the same objective, on what the objective pays (adversary reward per step; '
-             "for zero-sum runs the victims' team return):", '',
+             "for zero-sum runs the victims' team return, where a negative difference is the stronger attack). "
+             'The difference is run − against; the seeds needed depend on its size only:', '',
              '| run | against | metric | difference | seed sd | effect size | seeds now | seeds needed |',
              '|---|---|---|---|---|---|---|---|']
     for p in power:

@@ -53,6 +53,9 @@ def across_sets(folders: dict[str, tuple[Path, Path]]) -> dict:
         main = set(SET_MAIN[name]) | set(SET_CONTROLS[name])
         attacks = [n for n in groups if n in SCRIPTED_ATTACKS or is_planned(n) or n in main]
         losses = harm(groups, ['clean', *attacks])
+        if losses is None:
+            raise SystemExit(f"{results}: the clean reference has no victims' team return; rerun study clean "
+                             f'--policy-set {name}')
         rows = losses['rows']
         clean = rows['clean']['victim_return']['mean']
         for row in rows.values():
