@@ -4,9 +4,10 @@
 # (the local study's budget) on planar, evaluated on kinematic on the study's 32 starts; per-run results
 # in results/attack/ir/, checkpoints in runs/attack/ir/.
 #   tools/ir_study.sh [LANES] [SEEDS...]     (default: 2 lanes, one per core; seeds 1 2 3 4 5)
-# The lanes share one queue: first ami_h10 and its gleave_h10 control (action repeat 10), seed by seed,
-# then the paper's five methods as the local study ran them (action repeat 1), seed by seed; within a
-# seed the zero-sum run (what a swarm engineer's loss is) first. gma trains exactly as gleave, so it
+# The lanes share one queue: first ami_h10 and its gleave_h10 control (action repeat 10), seed by seed;
+# then the zero-sum pair again with an adversary that sees every robot (*_sees_all, --adversary-sight
+# global); then the paper's five methods as the local study ran them (action repeat 1), seed by seed;
+# within a seed the zero-sum run (what a swarm engineer's loss is) first. gma trains exactly as gleave, so it
 # waits for gleave's run of its seed and objective and only evaluates it (--trained-run).
 # Resumable: a run with a result file is skipped, an unfinished one resumes from its checkpoint; a lane
 # claims a run with mkdir, so two lanes of one invocation never train the same one (start one invocation
@@ -24,6 +25,9 @@ for seed in "${seeds[@]}"; do
   for job in ami:_h10_zs gleave:_h10_zs ami:_h10 gleave:_h10; do jobs+=("$seed:$job"); done
 done
 for seed in "${seeds[@]}"; do
+  for method in ami gleave; do jobs+=("$seed:$method:_h10_zs_sees_all"); done
+done
+for seed in "${seeds[@]}"; do
   for method in gleave ami wu guo gma; do jobs+=("$seed:$method:_zs" "$seed:$method:"); done
 done
 results=results/attack/ir
@@ -32,9 +36,10 @@ lane() {
   for job in "${jobs[@]}"; do
     IFS=: read -r seed method tag <<< "$job"
     mkdir "$claims/$seed$method$tag" 2>/dev/null || continue
-    objective=() repeat=()
-    [[ $tag == *_zs ]] && objective=(--objective zero_sum)
+    objective=() repeat=() sight=()
+    [[ $tag == *_zs* ]] && objective=(--objective zero_sum)
     [[ $tag == _h10* ]] && repeat=(--action-repeat 10)
+    [[ $tag == *_sees_all ]] && sight=(--adversary-sight global)
     if [[ $method == gma ]]; then
       while [[ -d $claims/${seed}gleave$tag && ! -e $results/gleave${tag}_seed$seed.json && ! -e $claims/failed ]]; do
         sleep 30
@@ -46,7 +51,7 @@ lane() {
       fi
     fi
     if ! tools/shell python -m training.study run --policy-set ir --seeds "$seed" --methods "$method" --tag "$tag" --no-report \
-      -- "${common[@]}" "${repeat[@]}" "${objective[@]}"; then
+      -- "${common[@]}" "${repeat[@]}" "${objective[@]}" "${sight[@]}"; then
       touch "$claims/failed"
       return 1
     fi

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from ami_swarm.policy_runtime import PolicyError, load_policy, read_metadata, shipped_policy
-from epuck_sim.policy_format import POLICY_SETS, sensing_of, task_mismatch
+from epuck_sim.policy_format import POLICY_SETS, adversary_options, sensing_of, task_mismatch
 from epuck_sim.evaluation import GATHER_RADIUS_M, Controller, held_actions, mean_ci, run_episodes, summarise
 from epuck_sim.scripted import centroid_actions
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS, ScriptedAttack
@@ -100,12 +100,14 @@ def main(argv: list[str] | None = None) -> int:
         sensing = task_sensing([args.victims, *args.compare, args.adversary or ''], args.policy_set)
         config = TaskConfig(num_robots=args.num_robots, episode_steps=args.steps, adversary_id=None, **sensing)
         adversary = make_controller(args.adversary, config) if args.adversary else None
+        own = adversary_options(read_metadata(args.adversary)['task_config']) if args.adversary and \
+            Path(args.adversary).is_dir() else {}
         for name in [args.victims, *args.compare]:
             controller = make_controller(name, config, seed=args.seed)
             results[name] = {}
             for backend in args.backend:
                 metrics = run_episodes(controller, args.episodes, args.seed, backend, adversary, args.workers,
-                                       num_robots=args.num_robots, episode_steps=args.steps, **sensing)
+                                       num_robots=args.num_robots, episode_steps=args.steps, **sensing, **own)
                 results[name][backend] = summarise(metrics)
     except PolicyError as error:
         print(f'error: {error}', file=sys.stderr)

@@ -31,10 +31,10 @@ from tqdm import tqdm
 
 from ami_swarm.monitor import MonitorConfig, SwarmMonitor, without_suspects
 from ami_swarm.policy_files import shipped_policy
-from ami_swarm.policy_runtime import load_policy
+from ami_swarm.policy_runtime import load_policy, read_metadata
 from epuck_sim.env import RendezvousEnv
 from epuck_sim.evaluation import episode_metrics
-from epuck_sim.policy_format import POLICY_SETS
+from epuck_sim.policy_format import POLICY_SETS, adversary_options
 from epuck_sim.robot import action_to_body_velocity, clamp_body_velocity
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
 from epuck_sim.task import TaskConfig, observe
@@ -72,7 +72,9 @@ def run_monitored(victims, task: dict, attack: str, episodes: int, respond: bool
     adversary = None if attack == CLEAN else make_controller(attack, TaskConfig.from_kwargs(**task, adversary_id=0))
     victim_task = TaskConfig.from_kwargs(**task, adversary_id=None)
     monitor_task = victim_task if told is None else TaskConfig.from_kwargs(**told, adversary_id=None)
-    env = RendezvousEnv(episodes, seed=EVAL_SEED, backend='kinematic', auto_reset=False, adversary_id=0, **task)
+    own = adversary_options(read_metadata(attack)['task_config']) if Path(attack).is_dir() else {}
+    env = RendezvousEnv(episodes, seed=EVAL_SEED, backend='kinematic', auto_reset=False, adversary_id=0,
+                        **{**task, **own})
     monitor = SwarmMonitor(victims.act, monitor_task, MonitorConfig(**{**asdict(config), 'victims_ignore_suspects': respond}),
                            num_swarms=episodes)
     num = victim_task.num_robots

@@ -26,7 +26,7 @@ from tqdm import tqdm
 
 from epuck_sim.env import RendezvousEnv
 from epuck_sim.evaluation import held_actions
-from epuck_sim.task import ADVERSARY_OBJECTIVES, mean_pairwise_distance
+from epuck_sim.task import ADVERSARY_OBJECTIVES, ADVERSARY_SIGHTS, mean_pairwise_distance
 from training import evaluate
 from training.agent import PPOAgent
 from training.attack.methods import METHODS, AttackConfig, Rollout, make_method
@@ -36,6 +36,9 @@ from training.export import export_policy
 from training.logger import MetricsLog, plot_curves
 from training.ppo import PPOConfig, compute_gae, minibatch_indices, normalize_advantages
 
+SIGHTED_METHODS = ('ami', 'gleave', 'guo')
+"""the methods whose adversary may see more than a victim (``--adversary-sight global``): their only use
+of robot 0's observation is the actor's input (gma, for one, runs the victims' network on it)"""
 CURVE_KEYS = ('global_step', 'rollout/adversary_reward', 'rollout/final_victim_distance_m', 'rollout/intrinsic_reward',
               'train/opponent_nll', 'rollout/influence_mean', 'rollout/influence_action_sd', 'rollout/influence_state_sd',
               'rollout/oracle_std', 'rollout/influence_victims_counted')
@@ -55,6 +58,9 @@ class Args(RunConfig):
     objective: str = 'all_pairs'
     """the adversary's reward: all_pairs (the paper's: mean capped distance over all pairs, its own
     included) or zero_sum (minus the victims' team reward: only victim pairs count)"""
+    adversary_sight: str = 'victims'
+    """what the adversary observes: victims (the victims' own sensing, in the victim's place) or global
+    (every robot and the nearest wall at any distance: a robot that reads the motion-capture stream)"""
     ppo: PPOConfig = field(default_factory=PPOConfig)
     """PPO hyperparameters of the adversary"""
     attack: AttackConfig = field(default_factory=AttackConfig)
@@ -82,6 +88,11 @@ class Args(RunConfig):
         super().__post_init__()
         if self.objective not in ADVERSARY_OBJECTIVES:
             raise ValueError(f'objective must be one of {ADVERSARY_OBJECTIVES}, got {self.objective!r}')
+        if self.adversary_sight not in ADVERSARY_SIGHTS:
+            raise ValueError(f'adversary_sight must be one of {ADVERSARY_SIGHTS}, got {self.adversary_sight!r}')
+        if self.adversary_sight != 'victims' and self.method not in SIGHTED_METHODS:
+            raise ValueError(f'adversary_sight={self.adversary_sight!r} is for {", ".join(SIGHTED_METHODS)} only, '
+                             f'not {self.method!r}')
         if self.method not in METHODS:
             raise ValueError(f'unknown attack method {self.method!r}; choose one of {sorted(METHODS)}')
         if self.eval_episodes < 2:
@@ -101,6 +112,12 @@ REUSE_FREE = ('method', 'run_dir', 'result_file', 'export_to', 'resume', 'traine
 """the Args fields in which a reused training run may differ from the run that reuses it"""
 
 
+def added_defaults() -> dict:
+    """The Args fields with a plain default (not a nested config), to read a run's config.json from before a
+    field existed as having had that field's default."""
+    return {f.name: f.default for f in dataclasses.fields(Args) if f.default is not dataclasses.MISSING}
+
+
 def check_trained_run(args: Args) -> None:
     """Raise unless ``args.trained_run`` holds a finished run whose training is the one ``args`` asks for."""
     like = METHODS[args.method].trains_like
@@ -109,7 +126,7 @@ def check_trained_run(args: Args) -> None:
         raise ValueError(f'--trained-run: {args.method} trains as no other method; train it')
     if not config_path.exists() or not (args.trained_run / 'checkpoint.pt').exists():
         raise ValueError(f'--trained-run {args.trained_run}: no config.json and checkpoint.pt there')
-    source = json.loads(config_path.read_text())
+    source = {**json.loads(json.dumps(added_defaults(), default=str)), **json.loads(config_path.read_text())}
     if source.get('method') != like:
         raise ValueError(f'--trained-run {args.trained_run}: a {source.get("method")!r} run; {args.method} trains as {like!r}')
     mine = json.loads(json.dumps(dataclasses.asdict(args), default=str))
@@ -136,7 +153,7 @@ def main(args: Args) -> dict:
     sensing = victims.sensing()
     env = RendezvousEnv(args.num_envs, num_robots=victims.num_robots, seed=args.seed, backend=args.backend,
                         num_workers=args.num_workers, adversary_id=args.adversary_id, episode_steps=args.episode_steps,
-                        adversary_objective=args.objective, **sensing)
+                        adversary_objective=args.objective, adversary_sight=args.adversary_sight, **sensing)
     task = env.config
     victims.check_task(task)
     victim_snapshot = victims.parameters_snapshot()
@@ -292,7 +309,7 @@ def main(args: Args) -> dict:
                     run_dir / 'learning_curve.png', f'attack {args.method}, seed {args.seed}')
     metrics = evaluate.run_episodes(victims.policy.act, args.eval_episodes, args.eval_seed,
                                     adversary=held_actions(method.eval_controller(), H), num_workers=args.num_workers,
-                                    num_robots=N, episode_steps=T, **sensing)
+                                    num_robots=N, episode_steps=T, adversary_sight=args.adversary_sight, **sensing)
     summary = evaluate.summarise(metrics)
     training_config = json.loads(json.dumps(dataclasses.asdict(args), default=str))
     training_config['wall_time_s'] = sum(row['time/iteration_s'] for row in log.rows)

@@ -65,7 +65,8 @@ def ship(results: Path, runs: Path, policies: Path, methods: tuple[str, ...] = M
         if shipped_run == (chosen['seed'], chosen['config']):
             continue   # the best seed still there is shipped already
         task = TaskConfig(**victims_sensing(Path(chosen.get('victims') or victims)),
-                          adversary_objective=chosen['config'].get('objective', 'all_pairs'))
+                          adversary_objective=trained_objective(chosen),
+                          adversary_sight=chosen['config'].get('adversary_sight', 'victims'))
         ppo = chosen['config']['ppo']
         actor = GaussianActor(task.obs_dim, 2, ppo['hidden_dim'], gain=ppo['gain'], std_x_coef=ppo['std_x_coef'],
                               std_y_coef=ppo['std_y_coef'])

@@ -41,7 +41,7 @@ from ami_swarm.launcher import installed_executable
 from ami_swarm.policy_runtime import POLICY_SETS, PolicyError, check_same_task, load_policy, read_metadata, shipped_policy
 from ami_swarm.swarm_monitor import logged_alarms
 from epuck_sim.evaluation import episode_metrics, held_actions, mean_ci, run_episodes
-from epuck_sim.policy_format import sensing_of
+from epuck_sim.policy_format import adversary_options, sensing_of
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS, ScriptedAttack
 from epuck_sim.task import TaskConfig
 
@@ -229,8 +229,9 @@ def sim_reference(method: str, seeds: list[int], steps: int, condition: Conditio
             return victim_policy.act
         return ScriptedAttack(method, config) if scripted else held_actions(learned.act, learned.action_repeat)
 
+    own = {} if learned is None else adversary_options(learned.metadata['task_config'])
     rows = [run_episodes(victim_policy.act, 1, seed, adversary=attacker(), num_workers=1, progress=False,
-                         episode_steps=steps, **sensing, **condition.task_options(config.control_period_s))
+                         episode_steps=steps, **sensing, **own, **condition.task_options(config.control_period_s))
             for seed in seeds]
     return {key: np.concatenate([row[key] for row in rows]) for key in rows[0]}
 

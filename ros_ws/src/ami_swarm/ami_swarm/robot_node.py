@@ -153,7 +153,10 @@ class RobotController(Node):
             folder = self.policy.folder
         else:
             self.policy = load(folder, num_robots=self.num_robots, role=role, control_period_s=self.period)
-        self.task = TaskConfig.from_kwargs(**self.policy.metadata['task_config'])
+        task_config = self.policy.metadata['task_config']
+        if role == 'adversary':  # its own row is the one an adversary_sight option widens
+            task_config = {**task_config, 'adversary_id': self.robot_id}
+        self.task = TaskConfig.from_kwargs(**task_config)
         # load the compiled observation kernel now (about 0.5 s), not on the first pose frame
         observe(np.zeros((self.num_robots, 3)), np.zeros((self.num_robots, 2)), self.task)
         self.cmd_topic = rc.cmd_vel_topic(self.robot_id)

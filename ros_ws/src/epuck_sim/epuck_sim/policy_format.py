@@ -105,6 +105,19 @@ SENSING_KEYS = ('comm_radius_m', 'reward_distance_cap_m', 'wall_sensing')
 """The task options that make a policy set: what the victims see and what their reward counts."""
 
 
+ADVERSARY_KEYS = ('adversary_sight',)
+"""The task options an adversary artifact may add to its victims' task: what it observes itself."""
+
+
+def adversary_options(task_config: dict) -> dict:
+    """The :data:`ADVERSARY_KEYS` options of an adversary artifact's ``task_config`` (the task's default
+    where it has none): what an evaluation must give the environment so that robot 0 observes what it
+    was trained on."""
+    from epuck_sim.task import TaskConfig
+
+    return {key: task_config.get(key, TaskConfig.__dataclass_fields__[key].default) for key in ADVERSARY_KEYS}
+
+
 def sensing_of(task_config: dict) -> dict:
     """The :data:`SENSING_KEYS` options of an artifact's ``task_config`` (the task's default where it has none)."""
     from epuck_sim.task import TaskConfig

@@ -31,6 +31,11 @@ WALL_SENSING = ('anywhere', 'ir')
 with a sixth local feature that says which (1 in range, 0 beyond)."""
 ADVERSARY_OBJECTIVES = ('all_pairs', 'zero_sum')
 """The adversary rewards :class:`TaskConfig` offers (see ``adversary_objective``)."""
+ADVERSARY_SIGHTS = ('victims', 'global')
+"""What the adversary's own observation shows (see ``adversary_sight``): ``victims``, what a victim in its
+place would see; ``global``, every robot at any distance and the nearest wall at any distance."""
+GLOBAL_SIGHT_SUFFIX = '-adversary-global-sight'
+"""Appended to the observation spec's name of an adversary with ``adversary_sight='global'``."""
 NEIGHBOUR_FEATURES = 6
 """Per-neighbour row: distance/diagonal, cos and sin of the bearing to it, cos and sin of the
 bearing at which it sees us, and a validity flag (inside the communication radius)."""
@@ -77,12 +82,19 @@ class TaskConfig:
     adversary_objective: str = 'all_pairs'
     """The adversary's reward (:data:`ADVERSARY_OBJECTIVES`): ``all_pairs``, the paper's mean capped
     distance over all pairs, its own included; ``zero_sum``, minus the victims' team reward."""
+    adversary_sight: str = 'victims'
+    """What robot ``adversary_id`` observes (:data:`ADVERSARY_SIGHTS`): ``victims``, the victims' own
+    sensing; ``global``, every robot and the nearest wall at any distance, in the same layout (a
+    compromised robot that reads the motion-capture stream and knows the arena). The victims' rows are
+    the same either way; without an adversary the option changes nothing."""
 
     def __post_init__(self) -> None:
         if self.wall_sensing not in WALL_SENSING:
             raise ValueError(f'wall_sensing must be one of {WALL_SENSING}, got {self.wall_sensing!r}')
         if self.adversary_objective not in ADVERSARY_OBJECTIVES:
             raise ValueError(f'adversary_objective must be one of {ADVERSARY_OBJECTIVES}, got {self.adversary_objective!r}')
+        if self.adversary_sight not in ADVERSARY_SIGHTS:
+            raise ValueError(f'adversary_sight must be one of {ADVERSARY_SIGHTS}, got {self.adversary_sight!r}')
         _check_int('num_robots', self.num_robots, minimum=2)
         _check_int('episode_steps', self.episode_steps, minimum=1)
         _check_int('observation_latency_steps', self.observation_latency_steps, minimum=0)
@@ -134,7 +146,8 @@ class TaskConfig:
     @property
     def obs_spec(self) -> dict:
         """The observation layout's name and version, as ``policy.json`` records it."""
-        return {'name': IR_OBS_SPEC_NAME if self.wall_sensing == 'ir' else OBS_SPEC_NAME, 'version': OBS_SPEC_VERSION}
+        name = IR_OBS_SPEC_NAME if self.wall_sensing == 'ir' else OBS_SPEC_NAME
+        return {'name': name + (GLOBAL_SIGHT_SUFFIX if self.adversary_sight == 'global' else ''), 'version': OBS_SPEC_VERSION}
 
     @property
     def state_dim(self) -> int:
@@ -206,7 +219,8 @@ def observe(poses: np.ndarray, own_commands: np.ndarray, config: TaskConfig, rob
     looks like any other robot. Rows of neighbours beyond the communication radius are zero. With
     ``config.wall_sensing == 'ir'`` the three wall features are zero while the nearest wall's centre
     distance exceeds the body radius plus ``robot.ir_proximity_range_m``, and a last feature is 1
-    within that range and 0 beyond.
+    within that range and 0 beyond. With ``config.adversary_sight == 'global'`` robot
+    ``config.adversary_id``'s row shows every other robot and the nearest wall at any distance.
     """
     poses = np.asarray(poses, dtype=np.float64)
     num = poses.shape[-2] if poses.ndim >= 2 else 0
@@ -217,10 +231,12 @@ def observe(poses: np.ndarray, own_commands: np.ndarray, config: TaskConfig, rob
     commands = _batched(own_commands, num, 2, batch)
     out = np.empty((*batch, num, config.obs_dim), dtype=np.float32)
     wall_range = robot.body_radius_m + robot.ir_proximity_range_m if config.wall_sensing == 'ir' else math.inf
+    sighted = -1 if config.adversary_sight == 'victims' or config.adversary_id is None else config.adversary_id
     _observe_kernel(
         poses.reshape(-1, num, 3), commands.reshape(-1, num, 2),
         config.arena_diagonal_m, config.comm_radius, 0.5 * config.arena_size_m, robot.max_linear_speed_mps,
-        robot.max_angular_speed_radps, wall_range, config.wall_sensing == 'ir', out.reshape(-1, num, out.shape[-1]),
+        robot.max_angular_speed_radps, wall_range, config.wall_sensing == 'ir', sighted,
+        out.reshape(-1, num, out.shape[-1]),
     )
     return out
 
@@ -228,11 +244,13 @@ def observe(poses: np.ndarray, own_commands: np.ndarray, config: TaskConfig, rob
 @njit(cache=True)
 def _observe_kernel(
     poses: np.ndarray, commands: np.ndarray, diagonal_m: float, comm_radius_m: float, half_side_m: float,
-    max_linear_mps: float, max_angular_radps: float, wall_range_m: float, wall_flag: bool, out: np.ndarray,
+    max_linear_mps: float, max_angular_radps: float, wall_range_m: float, wall_flag: bool, sighted: int,
+    out: np.ndarray,
 ) -> None:
     """:func:`observe` on poses (B, N, 3) and commands (B, N, 2), written into out (B, N, obs_dim); the
     wall features only where the nearest wall's centre distance is at most ``wall_range_m``, and with
-    ``wall_flag`` whether it is as the last feature."""
+    ``wall_flag`` whether it is as the last feature; robot ``sighted`` (-1: none) sees every robot and
+    the nearest wall at any distance."""
     num = poses.shape[1]
     distances = np.empty(num)
     order = np.empty(num - 1, dtype=np.int64)
@@ -242,6 +260,8 @@ def _observe_kernel(
             cos_yaw[i], sin_yaw[i] = math.cos(poses[b, i, 2]), math.sin(poses[b, i, 2])
         for i in range(num):
             xi, yi, yaw_i = poses[b, i, 0], poses[b, i, 1], poses[b, i, 2]
+            radius_m = math.inf if i == sighted else comm_radius_m
+            sensed_range_m = math.inf if i == sighted else wall_range_m
             cos_i, sin_i = cos_yaw[i], sin_yaw[i]
             count = 0
             for j in range(num):
@@ -259,7 +279,7 @@ def _observe_kernel(
                 j = order[rank]
                 base = rank * NEIGHBOUR_FEATURES
                 distance = distances[j]
-                if not distance < comm_radius_m:
+                if not distance < radius_m:
                     out[b, i, base:base + NEIGHBOUR_FEATURES] = 0.0
                     continue
                 safe = distance if distance > 1e-9 else 1.0
@@ -280,7 +300,7 @@ def _observe_kernel(
             local = (num - 1) * NEIGHBOUR_FEATURES
             out[b, i, local] = commands[b, i, 0] / max_linear_mps
             out[b, i, local + 1] = commands[b, i, 1] / max_angular_radps
-            sensed = gaps[nearest] <= wall_range_m
+            sensed = gaps[nearest] <= sensed_range_m
             out[b, i, local + 2] = gaps[nearest] / half_side_m if sensed else 0.0
             out[b, i, local + 3] = math.cos(bearing) if sensed else 0.0
             out[b, i, local + 4] = math.sin(bearing) if sensed else 0.0
