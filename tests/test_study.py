@@ -484,6 +484,15 @@ def test_power_takes_the_zero_sum_baseline_that_costs_the_victims_most(tmp_path)
     pairs = [(row['run'], row['against']) for row in power]
     assert pairs == [('ami_h10', 'guo'), ('ami_h10_zs', 'wu_zs'), ('ami_h10_zs', 'gleave_h10_zs')], \
         'zero-sum baselines are baselines (the lowest victims\' return), not controls'
+    for seed in (1, 2):
+        for name in ('ami_h10_zs_sees_all', 'gleave_h10_zs_sees_all'):
+            write_harm_result(tmp_path, name, seed, [-205.0 - seed] * 3, [0] * 3, 'zero_sum')
+    reporting.report(tmp_path, main_methods=(*layout.SET_MAIN['ir'], *layout.SET_CONTROLS['ir']))
+    power = json.loads((tmp_path / 'report.json').read_text())['power']
+    assert [(row['run'], row['against']) for row in power if row['run'] == 'ami_h10_zs_sees_all'] == [
+        ('ami_h10_zs_sees_all', 'ami_h10_zs'), ('ami_h10_zs_sees_all', 'gleave_h10_zs_sees_all')], \
+        'a sighted AMI against itself unsighted and against the control that sees as much'
+    assert ('ami_h10_zs', 'gleave_h10_zs_sees_all') not in [(row['run'], row['against']) for row in power]
 
 
 def test_ship_picks_a_zero_sum_runs_best_seed_by_the_victims_loss(tmp_path):

@@ -17,7 +17,8 @@ from scipy import stats
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
 from training import evaluate
 from training.logger import plt
-from training.study.layout import ABLATIONS, DEFAULT_LAMBDA, LAMBDA_RUN, MAIN_METHODS, METRICS, ZERO_SUM_TAG, is_planned
+from training.study.layout import (ABLATIONS, DEFAULT_LAMBDA, LAMBDA_RUN, MAIN_METHODS, METRICS, SIGHT_TAG, ZERO_SUM_TAG,
+                                    is_planned)
 
 
 def load(results: Path) -> dict[str, list[dict]]:
@@ -692,11 +693,16 @@ def _power(groups: dict[str, list[dict]], table: dict, learned: list[str]) -> li
     """Seeds needed for each AMI row against the best of the paper's baselines and against each control (a
     tagged baseline such as ``gleave_h10``) trained on the same objective, one row per pair, on what that
     objective pays: the adversary reward (best: highest), or for zero-sum the victims' team return (best:
-    lowest). A baseline is a paper method's run name, with or without the zero-sum tag."""
+    lowest). A baseline is a paper method's run name, with or without the zero-sum tag. An AMI row whose
+    adversary sees every robot (``SIGHT_TAG``) is paired with the controls that see as much and with its
+    own name without the tag (what the sight is worth)."""
     rows = []
     for name in (n for n in learned if n.startswith('ami')):
-        others = [n for n in learned if not n.startswith('ami')
+        sighted = SIGHT_TAG in name
+        others = [n for n in learned if not n.startswith('ami') and (SIGHT_TAG in n) == sighted
                   and objective(n, groups[n]) == objective(name, groups[name])]
+        if sighted and name.replace(SIGHT_TAG, '') in learned:
+            others.insert(0, name.replace(SIGHT_TAG, ''))
         baselines = [n for n in others if n.removesuffix(ZERO_SUM_TAG) in MAIN_METHODS]
         against = [n for n in others if n not in baselines]
         metric = 'victim_return' if objective(name, groups[name]) == 'zero_sum' else 'adversary_reward_mean'
