@@ -24,16 +24,16 @@ SIGHT_TAG = '_sees_all'
 (``train_attack --adversary-sight global``: a compromised robot that reads the motion-capture stream)"""
 IR_TRAINED = ('ami_h10', 'gleave_h10')
 SET_MAIN = {'global': MAIN_METHODS, 'local': ('ami_h10', *MAIN_METHODS),
-            'ir': tuple(f'{name}{tag}' for name in (*IR_TRAINED, *MAIN_METHODS) for tag in ('', ZERO_SUM_TAG))}
+            'ir': (*(f'{name}{tag}' for name in (*IR_TRAINED, *MAIN_METHODS) for tag in ('', ZERO_SUM_TAG)),
+                   *(f'{name}{ZERO_SUM_TAG}{SIGHT_TAG}' for name in IR_TRAINED))}
 """each policy set's shipped run names: the local set adds its AMI variant (AMI with action repeat 10,
 chosen from the ablation in results/attack/local/ablation); the ir set trains AMI and Gleave with that
 action repeat (``IR_TRAINED``) and the paper's five methods as the local set did (action repeat 1), each
-under both objectives (the paper's all pairs, and zero-sum: ``*_zs``)"""
-SET_CONTROLS = {'global': (), 'local': ('gleave_h10',),
-                'ir': tuple(f'{name}{ZERO_SUM_TAG}{SIGHT_TAG}' for name in IR_TRAINED)}
+under both objectives (the paper's all pairs, and zero-sum: ``*_zs``), and the zero-sum h10 pair again
+with an adversary that sees every robot (``*_zs_sees_all``: whether what the learners lack is sight)"""
+SET_CONTROLS = {'global': (), 'local': ('gleave_h10',), 'ir': ()}
 """run names that join a set's main comparison as controls, not shipped (gleave_h10: Gleave with the
-local AMI variant's action repeat; on the ir set, the zero-sum h10 pair with an adversary that sees
-every robot: whether what the learners lack is sight)"""
+local AMI variant's action repeat)"""
 PLANNED = tuple(f'plan_{objective}' for objective in PLANNER_OBJECTIVES)
 """Run names of the privileged planner's references (:func:`training.study.references.planned_reference`);
 a wider search of the same planner adds a tag (``plan_split_wide``)."""
