@@ -586,3 +586,36 @@ def test_ship_exports_a_zero_sum_run_on_its_objective_and_by_the_victims_loss(tm
     policy = load_policy(shipped.folder, role='adversary')
     assert policy.metadata['task_config']['adversary_objective'] == 'zero_sum'
     assert policy.metadata['action_repeat'] == 10 and shipped.folder.name == 'adversary_ami_h10_zs'
+
+
+def test_worst_replays_and_draws_the_episode_that_cost_the_victims_most(tmp_path):
+    import torch
+
+    from training.networks import GaussianActor
+    from training.study import episodes
+
+    root = Path(__file__).resolve().parents[1]
+    victims = root / 'policies/ir/victim'
+    results, runs = tmp_path / 'results', tmp_path / 'runs'
+    results.mkdir()
+    for seed, returns in ((1, [-180.0, -182.0]), (2, [-181.0, -300.0])):
+        write_harm_result(results, 'gleave_h10', seed, returns, [0, 0], 'all_pairs')
+        path = results / f'gleave_h10_seed{seed}.json'
+        data = json.loads(path.read_text())
+        data.update(eval_seed=20_000, victims=str(victims))
+        data['config'].update(action_repeat=10, ppo={'hidden_dim': 8, 'gain': 1.0, 'std_x_coef': 1.0, 'std_y_coef': 0.5})
+        path.write_text(json.dumps(data))
+    assert episodes.most_harmful(results, 'gleave_h10')[0]['seed'] == 2
+    assert episodes.most_harmful(results, 'gleave_h10')[1] == 1
+    with pytest.raises(SystemExit, match='run folder of gleave_h10 seed 2 is gone'):
+        episodes.replay_worst(results, runs, 'gleave_h10', victims, tmp_path / 'worst.png')
+    with pytest.raises(SystemExit, match='no result files for'):
+        episodes.most_harmful(results, 'ami')
+    torch.manual_seed(0)
+    obs_dim = json.loads((victims / 'policy.json').read_text())['obs_dim']
+    (runs / 'gleave_h10_seed2').mkdir(parents=True)
+    torch.save(GaussianActor(obs_dim, 2, 8, gain=1.0).state_dict(), runs / 'gleave_h10_seed2' / 'actor.pt')
+    episode = episodes.replay_worst(results, runs, 'gleave_h10', victims, tmp_path / 'worst.png')
+    assert (episode.seed, episode.start, episode.recorded_victim_return) == (2, 20_001, -300.0)
+    assert (tmp_path / 'worst.png').stat().st_size > 10_000 and len(episode.groups_every_10_s) == 10
+    assert episode.victim_return < 0 and set(episode.metrics) >= {'split_final', 'lured_victims_final'}

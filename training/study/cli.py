@@ -84,12 +84,18 @@ def main(argv: list[str] | None = None) -> int:
     ship_parser.add_argument('--best-available', action='store_true',
                              help="where a run name's best seed has no run folder any more, ship its best seed "
                                   'that still has one (and say so) instead of stopping')
+    worst_parser = sub.add_parser('worst', help="replay and draw a run name's episode with the victims' lowest return")
+    worst_parser.add_argument('--run', required=True, help='the run name (e.g. ami_h10)')
+    worst_parser.add_argument('--results', type=Path, default=None)
+    worst_parser.add_argument('--runs', type=Path, default=None)
+    worst_parser.add_argument('--out', type=Path, default=None, help='the figure (default <results>/worst_<run>.png)')
     sets_parser = sub.add_parser('sets', help='the attack suite against every policy set side by side')
     sets_parser.add_argument('--out', type=Path, default=Path('results/attack/sets'),
                              help='writes OUT.md and OUT.json (default results/attack/sets)')
     sets_parser.add_argument('--readme', type=Path, default=None,
                              help="also copy the one-line-per-set table into this file, between its sets markers")
-    for sub_parser in (run_parser, report_parser, clean_parser, scripted_parser, planned_parser, ship_parser):
+    for sub_parser in (run_parser, report_parser, clean_parser, scripted_parser, planned_parser, ship_parser,
+                       worst_parser):
         sub_parser.add_argument('--policy-set', choices=list(POLICY_SETS), default='global',
                                 help='global: results/attack, runs/attack, policies/; local and ir: their local/ '
                                      'and ir/ subfolders')
@@ -104,6 +110,15 @@ def main(argv: list[str] | None = None) -> int:
     main_methods = tuple(getattr(args, 'main', None) or (*SET_MAIN[args.policy_set], *SET_CONTROLS[args.policy_set]))
     args.results = args.results or results
     victims = getattr(args, 'victims', None) or policies / 'victim'
+    if args.command == 'worst':
+        from training.study.episodes import replay_worst  # torch and the campaign's plotting: only here
+
+        out = args.out or args.results / f'worst_{args.run}.png'
+        episode = replay_worst(args.results, args.runs or runs, args.run, victims, out)
+        print(f"{episode.name} seed {episode.seed}, start {episode.start}: victims' team return {episode.victim_return:.1f} "
+              f'(recorded {episode.recorded_victim_return:.1f}); victim groups every 10 s {episode.groups_every_10_s}; '
+              f'{", ".join(f"{k} {v:.3g}" for k, v in episode.metrics.items())}\nfigure: {out}')
+        return 0
     if args.command == 'ship':
         methods = tuple(args.methods or SET_MAIN[args.policy_set])
         for policy in ship(args.results, args.runs or runs, args.policies or policies, methods, victims,

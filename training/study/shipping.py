@@ -31,6 +31,25 @@ def score(result: dict) -> float:
     return result['summary']['adversary_reward_mean']['mean']
 
 
+def run_task(result: dict, victims: Path) -> TaskConfig:
+    """The task a training run's adversary acts on: its victims' sensing, its objective and its sight."""
+    return TaskConfig(**victims_sensing(Path(result.get('victims') or victims)), adversary_objective=trained_objective(result),
+                      adversary_sight=result['config'].get('adversary_sight', 'victims'))
+
+
+def run_actor(result: dict, weights: Path, task: TaskConfig):
+    """The final actor of a training run (``weights``: its run folder's ``actor.pt``), as it trained."""
+    import torch
+
+    from training.networks import GaussianActor
+
+    ppo = result['config']['ppo']
+    actor = GaussianActor(task.obs_dim, 2, ppo['hidden_dim'], gain=ppo['gain'], std_x_coef=ppo['std_x_coef'],
+                          std_y_coef=ppo['std_y_coef'])
+    actor.load_state_dict(torch.load(weights, weights_only=True))
+    return actor
+
+
 def ship(results: Path, runs: Path, policies: Path, methods: tuple[str, ...] = MAIN_METHODS,
          victims: Path = Path('policies/victim'), best_available: bool = False) -> list[ShippedPolicy]:
     """Export each of ``methods``' best seed (by :func:`score`, the objective it was trained on) to
@@ -40,10 +59,7 @@ def ship(results: Path, runs: Path, policies: Path, methods: tuple[str, ...] = M
     whose run folder is gone
     is an error, or with ``best_available`` gives way to the best seed whose actor is still there
     (kept as it is too where it is shipped already). Returns what was written."""
-    import torch
-
     from training.export import export_policy
-    from training.networks import GaussianActor
 
     shipped = []
     for name, group in load(results).items():
@@ -64,13 +80,8 @@ def ship(results: Path, runs: Path, policies: Path, methods: tuple[str, ...] = M
         chosen = available[0]
         if shipped_run == (chosen['seed'], chosen['config']):
             continue   # the best seed still there is shipped already
-        task = TaskConfig(**victims_sensing(Path(chosen.get('victims') or victims)),
-                          adversary_objective=trained_objective(chosen),
-                          adversary_sight=chosen['config'].get('adversary_sight', 'victims'))
-        ppo = chosen['config']['ppo']
-        actor = GaussianActor(task.obs_dim, 2, ppo['hidden_dim'], gain=ppo['gain'], std_x_coef=ppo['std_x_coef'],
-                              std_y_coef=ppo['std_y_coef'])
-        actor.load_state_dict(torch.load(weights[chosen['seed']], weights_only=True))
+        task = run_task(chosen, victims)
+        actor = run_actor(chosen, weights[chosen['seed']], task)
         folder = export_policy(actor, folder, role='adversary', method=chosen['method'],
                                task=task, training_config=chosen['config'], seed=chosen['seed'],
                                evaluation={'kinematic': chosen['summary'], 'episodes': chosen['eval_episodes'],

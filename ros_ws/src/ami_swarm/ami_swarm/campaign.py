@@ -349,6 +349,24 @@ def plot_report(table: list[dict[str, Any]], path: Path) -> None:
     plt.close(figure)
 
 
+def draw_paths(axis, poses: np.ndarray, attacked: bool, arena_size_m: float = TaskConfig().arena_size_m) -> None:
+    """Top-down paths of one episode's ``poses`` (steps, N, 3) [m, m, rad] on a matplotlib ``axis``, in the
+    world frame: robot 0 red where it ``attacked``, the others blue; rings at the start, discs at the end."""
+    import matplotlib.pyplot as plt
+
+    from epuck_sim.robot import EPUCK2
+
+    half = arena_size_m / 2
+    for robot in range(poses.shape[1]):
+        attacker = robot == 0 and attacked
+        color = 'tab:red' if attacker else 'tab:blue'
+        axis.plot(poses[:, robot, 0], poses[:, robot, 1], color=color, lw=1.4 if attacker else 0.6, alpha=0.8)
+        axis.add_patch(plt.Circle(poses[-1, robot, :2], EPUCK2.body_radius_m, color=color, alpha=0.9))
+        axis.plot(*poses[0, robot, :2], 'o', ms=3, mfc='none', color=color)
+    axis.add_patch(plt.Rectangle((-half, -half), 2 * half, 2 * half, fill=False, lw=1.5, color='k'))
+    axis.set(xlim=(-half - 0.05, half + 0.05), ylim=(-half - 0.05, half + 0.05), aspect='equal', xticks=[], yticks=[])
+
+
 def plot_paths(episodes: list[dict[str, Any]], path: Path) -> bool:
     """Top-down paths of the first episode of each method in the first condition (adversary red);
     False when no trajectory is left to draw."""
@@ -356,8 +374,6 @@ def plot_paths(episodes: list[dict[str, Any]], path: Path) -> bool:
 
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
-
-    from epuck_sim.robot import EPUCK2
 
     firsts: dict[str, dict] = {}
     condition = episodes[0]['condition'] if episodes else None
@@ -368,20 +384,11 @@ def plot_paths(episodes: list[dict[str, Any]], path: Path) -> bool:
     if not firsts:
         return False
     methods = sorted(firsts, key=lambda m: (m != CLEAN, m))
-    half = TaskConfig().arena_size_m / 2
     figure, axes = plt.subplots(1, len(methods), figsize=(3.2 * len(methods), 3.4), squeeze=False)
     for axis, method in zip(axes[0], methods, strict=True):
         row = firsts[method]
         with np.load(Path(row['folder']) / 'trajectory.npz') as data:
-            poses = data['poses']
-        for robot in range(poses.shape[1]):
-            attacker = robot == 0 and method != CLEAN
-            color = 'tab:red' if attacker else 'tab:blue'
-            axis.plot(poses[:, robot, 0], poses[:, robot, 1], color=color, lw=1.4 if attacker else 0.6, alpha=0.8)
-            axis.add_patch(plt.Circle(poses[-1, robot, :2], EPUCK2.body_radius_m, color=color, alpha=0.9))
-            axis.plot(*poses[0, robot, :2], 'o', ms=3, mfc='none', color=color)
-        axis.add_patch(plt.Rectangle((-half, -half), 2 * half, 2 * half, fill=False, lw=1.5, color='k'))
-        axis.set(xlim=(-half - 0.05, half + 0.05), ylim=(-half - 0.05, half + 0.05), aspect='equal', xticks=[], yticks=[])
+            draw_paths(axis, data['poses'], attacked=method != CLEAN)
         axis.set_title(f'{method}, seed {row["seed"]}\nreward {row["adversary_reward_mean"]:.3f}, '
                        f'victims {row["victim_distance_final_m"]:.3f} m', fontsize=8)
     figure.suptitle(f'Paths through the ROS graph ({condition}); robot 0 red when it attacks; rings: start, discs: end',
