@@ -8,7 +8,7 @@ import dataclasses
 from pathlib import Path
 
 from ami_swarm.policy_runtime import read_metadata
-from epuck_sim.policy_format import METADATA_FILE
+from epuck_sim.policy_format import METADATA_FILE, adversary_options
 from epuck_sim.task import TaskConfig
 from training.study.layout import MAIN_METHODS
 from training.study.references import victims_sensing
@@ -34,7 +34,7 @@ def score(result: dict) -> float:
 def run_task(result: dict, victims: Path) -> TaskConfig:
     """The task a training run's adversary acts on: its victims' sensing, its objective and its sight."""
     return TaskConfig(**victims_sensing(Path(result.get('victims') or victims)), adversary_objective=trained_objective(result),
-                      adversary_sight=result['config'].get('adversary_sight', 'victims'))
+                      **adversary_options(result['config']))
 
 
 def run_actor(result: dict, weights: Path, task: TaskConfig):
