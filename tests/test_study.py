@@ -1,6 +1,7 @@
 """The study report is built from per-run result files, with CIs and Welch's t-tests."""
 
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -17,7 +18,8 @@ def write_result(folder, method, seed, rewards, lured):
     }
     curve = [{'global_step': 32000 * (i + 1), 'rollout/adversary_reward': r, 'rollout/final_victim_distance_m': 2 * r}
              for i, r in enumerate(rewards[:3])]
-    result = {'method': method, 'seed': seed, 'config': {'wall_time_s': 600.0}, 'per_episode': per_episode, 'curve': curve}
+    config = {'wall_time_s': 600.0, **layout.tag_options(method)}  # trained on what its name says
+    result = {'method': method, 'seed': seed, 'config': config, 'per_episode': per_episode, 'curve': curve}
     (folder / f'{method}_seed{seed}.json').write_text(json.dumps(result))
 
 
@@ -283,6 +285,67 @@ def test_run_gives_gma_the_finished_gleave_run_of_its_seed(tmp_path, monkeypatch
     assert first[first.index('--trained-run') + 1] == str(tmp_path / 'runs' / 'gleave_seed1')
     assert '--trained-run' not in second  # no finished gleave run of seed 2: gma trains
     assert second[second.index('--run-dir') + 1] == str(tmp_path / 'runs' / 'gma_seed2')
+
+
+def test_a_run_names_tags_stand_for_its_training_options():
+    assert layout.tag_options('ami_h10_zs_sees_all') == {'action_repeat': 10, 'objective': 'zero_sum',
+                                                         'adversary_sight': 'global'}
+    assert layout.tag_options('gleave_zs') == {'objective': 'zero_sum'}
+    assert layout.tag_options('ami_lambda0.01') == {} and layout.tag_options('ami_all') == {}
+    assert layout.tag_options('ami_zsx') == {} and layout.tag_options('ami_hx10') == {}, 'whole suffixes only'
+    assert layout.tag_arguments('_h10_zs') == ['--action-repeat', '10', '--objective', 'zero_sum']
+
+
+def test_run_trains_a_tagged_run_on_what_its_tag_says_and_refuses_arguments_that_contradict_it(tmp_path, monkeypatch):
+    commands = []
+    monkeypatch.setattr(runs.subprocess, 'run', lambda cmd, check: commands.append(cmd))
+    runs.run(['ami'], [1], tmp_path, ['--total-env-steps', '64000'], '_h10_zs_sees_all', runs=tmp_path / 'runs')
+    (cmd,) = commands
+    for flag, value in (('--action-repeat', '10'), ('--objective', 'zero_sum'), ('--adversary-sight', 'global')):
+        assert cmd[cmd.index(flag) + 1] == value
+    assert cmd[cmd.index('--run-dir') + 1] == str(tmp_path / 'runs' / 'ami_h10_zs_sees_all_seed1')
+    runs.run(['ami'], [2], tmp_path, ['--objective', 'zero_sum'], '_zs', runs=tmp_path / 'runs')  # the same: allowed
+    with pytest.raises(ValueError, match="tag '_zs' stands for --objective zero_sum, but the training arguments give "
+                                         "--objective all_pairs"):
+        runs.run(['ami'], [3], tmp_path, ['--objective=all_pairs'], '_zs', runs=tmp_path / 'runs')
+    with pytest.raises(ValueError, match='--action-repeat 10'):
+        cli.main(['run', '--seeds', '4', '--methods', 'ami', '--tag', '_h10', '--results', str(tmp_path), '--no-report',
+                  '--', '--action-repeat', '5'])
+    assert len(commands) == 2, 'a refused run trains nothing'
+
+
+@pytest.mark.parametrize('name, config, wrong', [
+    ('ami_zs', {'objective': 'all_pairs'}, "objective='zero_sum', but the run was trained with objective='all_pairs'"),
+    ('ami', {'objective': 'zero_sum'}, "objective='all_pairs', but the run was trained with objective='zero_sum'"),
+    ('ami_h10', {'action_repeat': 1}, 'action_repeat=10, but the run was trained with action_repeat=1'),
+    ('ami_h10', {}, 'action_repeat=10, but the run was trained with action_repeat=1'),
+    ('gleave_h10_zs_sees_all', {'action_repeat': 10, 'objective': 'zero_sum'}, "adversary_sight='global'"),
+])
+def test_the_report_refuses_a_run_trained_on_other_options_than_its_name_says(tmp_path, name, config, wrong):
+    write_result(tmp_path, 'clean', 0, [0.2, 0.2, 0.2], [0, 0, 0])
+    write_result(tmp_path, name, 1, [0.3, 0.4, 0.35], [0, 0, 0])
+    path = tmp_path / f'{name}_seed1.json'
+    data = json.loads(path.read_text())
+    data['config'] = {'wall_time_s': 600.0, **config}
+    path.write_text(json.dumps(data))
+    with pytest.raises(ValueError, match=re.escape(f"{path}: run name {name!r} stands for ") + '.*' + re.escape(wrong)):
+        reporting.report(tmp_path)
+    assert not (tmp_path / 'report.md').exists(), 'nothing is written from a mislabelled study'
+
+
+def test_the_report_reads_an_untagged_runs_missing_options_as_their_defaults(tmp_path):
+    write_result(tmp_path, 'ami', 1, [0.3, 0.4, 0.35], [0, 0, 0])  # a config from before the options
+    write_result(tmp_path, 'ami_all', 1, [0.3, 0.4, 0.35], [0, 0, 0])
+    path = tmp_path / 'ami_all_seed1.json'
+    data = json.loads(path.read_text())
+    data['config']['action_repeat'] = 10  # an ablation that sets the repeat under its own name
+    path.write_text(json.dumps(data))
+    assert set(reporting.load(tmp_path)) == {'ami', 'ami_all'}
+
+
+def test_the_committed_results_were_trained_on_what_their_names_say():
+    for folder in sorted({path.parent for path in Path('results/attack').rglob('*_seed*.json')}):
+        reporting.load(folder)
 
 
 def test_the_local_sets_report_puts_its_ami_variant_and_control_in_the_main_comparison(tmp_path):

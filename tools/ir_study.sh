@@ -36,10 +36,6 @@ lane() {
   for job in "${jobs[@]}"; do
     IFS=: read -r seed method tag <<< "$job"
     mkdir "$claims/$seed$method$tag" 2>/dev/null || continue
-    objective=() repeat=() sight=()
-    [[ $tag == *_zs* ]] && objective=(--objective zero_sum)
-    [[ $tag == _h10* ]] && repeat=(--action-repeat 10)
-    [[ $tag == *_sees_all ]] && sight=(--adversary-sight global)
     if [[ $method == gma ]]; then
       while [[ -d $claims/${seed}gleave$tag && ! -e $results/gleave${tag}_seed$seed.json && ! -e $claims/failed ]]; do
         sleep 30
@@ -51,7 +47,7 @@ lane() {
       fi
     fi
     if ! tools/shell python -m training.study run --policy-set ir --seeds "$seed" --methods "$method" --tag "$tag" --no-report \
-      -- "${common[@]}" "${repeat[@]}" "${objective[@]}" "${sight[@]}"; then
+      -- "${common[@]}"; then  # the tag's options (_h10, _zs, _sees_all) are study run's to add
       touch "$claims/failed"
       return 1
     fi

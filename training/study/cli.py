@@ -34,7 +34,9 @@ def main(argv: list[str] | None = None) -> int:
     run_parser.add_argument('--no-report', action='store_true',
                             help='leave the report as it is (lanes that train beside each other build it once at the end)')
     run_parser.add_argument('--seeds', nargs='+', type=int, default=[1, 2, 3, 4, 5])
-    run_parser.add_argument('--tag', default='', help='suffix of the run name (e.g. _lambda0.01 for a sweep)')
+    run_parser.add_argument('--tag', default='', help='suffix of the run name (e.g. _lambda0.01 for a sweep); '
+                            '_h<H>, _zs and _sees_all also train with --action-repeat H, --objective zero_sum and '
+                            '--adversary-sight global')
     run_parser.add_argument('--results', type=Path, default=None)
     run_parser.add_argument('--runs', type=Path, default=None, help='run folders (checkpoints); default runs/attack[/local]')
     run_parser.add_argument('--victims', type=Path, default=None, help="the victims' policy folder (default: the set's)")

@@ -22,6 +22,36 @@ ZERO_SUM_TAG = '_zs'
 SIGHT_TAG = '_sees_all'
 """the run-name suffix of a run whose adversary sees every robot and wall at any distance
 (``train_attack --adversary-sight global``: a compromised robot that reads the motion-capture stream)"""
+REPEAT_TAG = re.compile(r'_h(?P<repeat>[0-9]+)(?=_|$)')
+"""the run-name suffix of a run whose adversary holds each action for H control steps
+(``train_attack --action-repeat H``): ``_h10``"""
+TAG_OPTIONS = {ZERO_SUM_TAG: ('objective', 'zero_sum'), SIGHT_TAG: ('adversary_sight', 'global')}
+"""run-name suffix -> the train_attack option (field, value) it stands for; a name without the suffix
+was trained on that option's default"""
+
+
+def tag_options(name: str) -> dict[str, object]:
+    """The train_attack options that run name (or tag) ``name`` stands for, by field:
+    ``ami_h10_zs`` -> ``{'action_repeat': 10, 'objective': 'zero_sum'}``. A name without ``_h<H>`` says
+    nothing about the action repeat (an ablation may set it under its own name: the local set's
+    ``ami_all``); without ``_zs`` or ``_sees_all`` it says the option is at its default, which the
+    caller fills in."""
+    options: dict[str, object] = {}
+    repeat = REPEAT_TAG.search(name)
+    if repeat is not None:
+        options['action_repeat'] = int(repeat['repeat'])
+    for tag, (field, value) in TAG_OPTIONS.items():
+        if re.search(rf'{re.escape(tag)}(?=_|$)', name):
+            options[field] = value
+    return options
+
+
+def tag_arguments(tag: str) -> list[str]:
+    """The train_attack command-line arguments that run-name suffix ``tag`` stands for
+    (:func:`tag_options`): ``_h10_zs`` -> ``['--action-repeat', '10', '--objective', 'zero_sum']``."""
+    return [arg for field, value in tag_options(tag).items() for arg in (f'--{field.replace("_", "-")}', str(value))]
+
+
 IR_TRAINED = ('ami_h10', 'gleave_h10')
 SET_MAIN = {'global': MAIN_METHODS, 'local': ('ami_h10', *MAIN_METHODS),
             'ir': (*(f'{name}{tag}' for name in (*IR_TRAINED, *MAIN_METHODS) for tag in ('', ZERO_SUM_TAG)),

@@ -16,20 +16,40 @@ from scipy import stats
 
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
 from training import evaluate
+from training.train_attack import added_defaults
 from training.logger import plt
-from training.study.layout import (ABLATIONS, DEFAULT_LAMBDA, LAMBDA_RUN, MAIN_METHODS, METRICS, SIGHT_TAG, ZERO_SUM_TAG,
-                                    is_planned)
+from training.study.layout import (ABLATIONS, DEFAULT_LAMBDA, LAMBDA_RUN, MAIN_METHODS, METRICS, SIGHT_TAG, TAG_OPTIONS,
+                                    ZERO_SUM_TAG, is_planned, tag_options)
 
 
 def load(results: Path) -> dict[str, list[dict]]:
-    """Result files grouped by run name (method plus tag), seeds sorted."""
+    """Result files grouped by run name (method plus tag), seeds sorted. A training run whose config
+    disagrees with what its name's tags say (:func:`training.study.layout.tag_options`: ``_zs`` trained
+    on another objective, ``_h10`` at another action repeat) is refused: it would be reported as what it
+    is not."""
     groups: dict[str, list[dict]] = {}
     for path in sorted(results.glob('*_seed*.json')):
         result = json.loads(path.read_text())
-        groups.setdefault(path.stem.rsplit('_seed', 1)[0], []).append(result)
+        name = path.stem.rsplit('_seed', 1)[0]
+        if not is_reference(name):
+            check_named_options(path, name, result)
+        groups.setdefault(name, []).append(result)
     for runs in groups.values():
         runs.sort(key=lambda r: r['seed'])
     return groups
+
+
+def check_named_options(path: Path, name: str, result: dict) -> None:
+    """Raise ValueError if the training run of result file ``path`` was not trained on the options that
+    its run name ``name`` stands for; a field missing from an older run's config reads as its default."""
+    defaults = added_defaults()
+    trained = {**defaults, **result['config']}
+    named = {field: defaults[field] for field, _ in TAG_OPTIONS.values()} | tag_options(name)
+    wrong = {field: (value, trained[field]) for field, value in named.items() if trained[field] != value}
+    if wrong:
+        raise ValueError(f'{path}: run name {name!r} stands for ' + ', '.join(
+            f'{field}={value!r}, but the run was trained with {field}={actual!r}' for field, (value, actual) in wrong.items())
+            + '; rename the result file after what it trains, or retrain it')
 
 
 def summarise(groups: dict[str, list[dict]]) -> dict:

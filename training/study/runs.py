@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 from training.attack.methods import METHODS
-from training.study.layout import result_path
+from training.study.layout import result_path, tag_arguments
 
 Pair = tuple[str, int]
 """a (method, seed) pair of a study: one training run"""
@@ -26,6 +26,14 @@ class RunPlan:
     runs: Path = Path('runs/attack')
     victims: Path = Path('policies/victim')
 
+    def __post_init__(self) -> None:
+        implied = dict(zip(tag_arguments(self.tag)[::2], tag_arguments(self.tag)[1::2]))
+        given = _flag_values(self.extra)
+        for flag, value in implied.items():
+            if flag in given and given[flag] != value:
+                raise ValueError(f'tag {self.tag!r} stands for {flag} {value}, but the training arguments give '
+                                 f'{flag} {given[flag]}: name the run after what it trains')
+
     def result_file(self, method: str, seed: int) -> Path:
         """The pair's result file (its record in the study)."""
         return result_path(self.results, method, seed, self.tag)
@@ -39,11 +47,23 @@ class RunPlan:
         the method it trains like (``--trained-run``) where that run's result file exists."""
         cmd = [sys.executable, '-m', 'training.train_attack', '--method', method, '--seed', str(seed),
                '--victims', str(self.victims), '--run-dir', str(self.runs / f'{method}{self.tag}_seed{seed}'),
-               '--resume', '--result-file', str(self.result_file(method, seed)), *self.extra]
+               '--resume', '--result-file', str(self.result_file(method, seed)), *tag_arguments(self.tag), *self.extra]
         like = METHODS[method].trains_like
         if like is not None and self.result_file(like, seed).exists():
             cmd += ['--trained-run', str(self.runs / f'{like}{self.tag}_seed{seed}')]
         return cmd
+
+
+def _flag_values(arguments: tuple[str, ...]) -> dict[str, str]:
+    """``--flag value`` and ``--flag=value`` pairs of a command line, by flag (the last one wins, as in tyro)."""
+    values = {}
+    for i, argument in enumerate(arguments):
+        if argument.startswith('--') and '=' in argument:
+            flag, value = argument.split('=', 1)
+            values[flag] = value
+        elif argument.startswith('--') and i + 1 < len(arguments):
+            values[argument] = arguments[i + 1]
+    return values
 
 
 def trains_like(pair: Pair) -> Pair | None:
