@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from ami_swarm.policy_runtime import PolicyError, load_policy, read_metadata, shipped_policy
-from epuck_sim.policy_format import POLICY_SETS, adversary_options, sensing_of, task_mismatch
+from epuck_sim.policy_format import POLICY_SETS, POLICY_SETS_HELP, adversary_options, sensing_of, task_mismatch
 from epuck_sim.evaluation import GATHER_RADIUS_M, Controller, held_actions, mean_ci, run_episodes, summarise
 from epuck_sim.scripted import centroid_actions
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS, ScriptedAttack
@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--victims', default=None,
                         help='policy folder, scripted or random (default: the policy set\'s shipped victims)')
     parser.add_argument('--policy-set', choices=list(POLICY_SETS), default='global',
-                        help='global (victims see every robot) or local (neighbours within the comm radius)')
+                        help=POLICY_SETS_HELP)
     parser.add_argument('--compare', nargs='*', default=[], help='further controllers to evaluate the same way')
     parser.add_argument('--adversary', default=None, help='policy folder controlling robot 0 (optional)')
     parser.add_argument('--episodes', type=int, default=32, help='episodes per controller and backend')

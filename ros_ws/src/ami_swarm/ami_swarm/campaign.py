@@ -41,7 +41,7 @@ from ami_swarm.launcher import installed_executable
 from ami_swarm.policy_runtime import POLICY_SETS, PolicyError, check_same_task, load_policy, read_metadata, shipped_policy
 from ami_swarm.swarm_monitor import logged_alarms
 from epuck_sim.evaluation import episode_metrics, held_actions, mean_ci, run_episodes
-from epuck_sim.policy_format import adversary_options, sensing_of
+from epuck_sim.policy_format import POLICY_SETS_HELP, adversary_options, sensing_of
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS, ScriptedAttack
 from epuck_sim.task import TaskConfig
 
@@ -434,7 +434,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser.add_argument('--domain-id', type=int, default=88, help='ROS_DOMAIN_ID of the campaign\'s graphs')
     parser.add_argument('--out', type=Path, required=True)
     parser.add_argument('--policy-set', choices=list(POLICY_SETS), default='global',
-                        help='shipped policy set: global (victims see every robot) or local (within the comm radius)')
+                        help=f'shipped policy set: {POLICY_SETS_HELP}')
     args = parser.parse_args(argv)
     if args.episodes < 1 or args.steps < 1:
         parser.error('--episodes and --steps must be at least 1')

@@ -101,6 +101,10 @@ POLICY_SETS = {'global': '', 'local': 'local', 'ir': 'ir'}
 (victims see neighbours within a comm radius) and ``ir`` (local, and walls only within the e-puck2's
 infrared range); each has ``victim/`` and ``adversary_<method>/``."""
 
+POLICY_SETS_HELP = ('global (victims see every robot), local (neighbours within the comm radius) or ir (local, '
+                    'and walls only within the e-puck2 infrared range)')
+"""What each policy set is, in words, for the command lines that choose one."""
+
 SENSING_KEYS = ('comm_radius_m', 'reward_distance_cap_m', 'wall_sensing')
 """The task options that make a policy set: what the victims see and what their reward counts."""
 
