@@ -3,7 +3,8 @@
 The fanned-out path (one pose subscription, one PoseGuard, one batched observe and forward
 pass) gives every robot the observation of its own call to :func:`epuck_sim.task.observe`
 bit for bit and the command of its own forward pass within float tolerance (measured: under
-2e-6 of the normalised action, from the batched matrix product; asserted at 1e-5); the safety
+2e-6 of the normalised action, from the batched matrix product; asserted at 1e-5), and the same
+command bit for bit whichever robots act beside it (the forward pass takes every row); the safety
 rules and the shutdown zero Twist hold for every robot; with sim time the host node's one
 ``/clock`` subscription drives every robot node's clock.
 """
@@ -96,15 +97,17 @@ def test_batched_commands_equal_each_robots_own(group):
     assert len({id(robot.guard) for robot in group.robots}) == 1 and len({id(robot.policy) for robot in group.robots}) == 1
     env = RendezvousEnv(1, num_robots=N, seed=4, auto_reset=False, adversary_id=0)
     env.reset()
-    base = group.robots[0].now_s()
-    for step in range(3):
+    stamp = -np.inf
+    for _ in range(3):
+        # fresh on the node's clock (a stall of the test is no stale pose) and a control period on (due)
+        stamp = max(group.robots[0].now_s(), stamp + 0.1)
         poses = env.poses()[0]
         expected = {}
         for robot in group.robots:  # each robot's own, unbatched computation, before the group acts
             observation = observe(poses, robot.own_commands(), robot.task)[robot.robot_id]
             command = clamp_body_velocity(*action_to_body_velocity(robot.policy.act(observation)))
             expected[robot.robot_id] = observation, np.array(command, dtype=float)
-        group._on_poses(group.robots, serialised(poses, base + 0.1 * step))
+        group._on_poses(group.robots, serialised(poses, stamp))
         actions = np.zeros((1, N, 2))
         for robot in group.robots:
             observation, command = expected[robot.robot_id]
@@ -114,6 +117,28 @@ def test_batched_commands_equal_each_robots_own(group):
         assert len({tuple(robot.own_command) for robot in group.robots}) == len(IDS), 'the robots act differently'
         env.step(actions)
     env.close()
+
+
+def test_a_robots_command_is_the_same_bit_for_bit_whichever_robots_act_beside_it(group):
+    """A lockstep episode repeats only if it does: a robot whose DDS matching finished late acts on the
+    tick's resend, in a smaller batch than on the first send, and a float32 forward pass over another
+    number of rows can round differently (measured: 1e-6 of a command, chaotic by the episode's end)."""
+    env = RendezvousEnv(1, num_robots=N, seed=5, auto_reset=False, adversary_id=0)
+    env.reset()
+    poses = env.poses()[0]
+    env.close()
+    before = {robot.robot_id: robot.own_command.copy() for robot in group.robots}
+
+    def commands(members):
+        for robot in group.robots:
+            robot.own_command = before[robot.robot_id].copy()
+        RobotGroup._act([(robot, poses) for robot in members])
+        return {robot.robot_id: robot.own_command.copy() for robot in members}
+
+    together = commands(group.robots)
+    for members in ([group.robots[1]], group.robots[1:3], group.robots[::-1], [group.robots[0], group.robots[3]]):
+        for robot_id, command in commands(members).items():
+            np.testing.assert_array_equal(command, together[robot_id], err_msg=f'robot {robot_id}')
 
 
 def test_group_safety_and_shutdown(group):

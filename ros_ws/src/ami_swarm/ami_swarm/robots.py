@@ -13,7 +13,8 @@ each poses topic: it decodes every PoseArray once (numpy, from the CDR bytes), u
 :class:`~ami_swarm.pose_guard.PoseGuard` per distinct ``(num_robots, pose_timeout_s)``, tells
 each robot node, and computes the commands of the robots that are due in one
 :func:`epuck_sim.task.observe` call and one policy forward pass per loaded policy (the
-artifact is loaded once per process). Each robot node then publishes its own
+artifact is loaded once per process), over every robot's row whichever are due, so a robot's command
+does not depend on which robots act beside it and a lockstep episode repeats bit for bit. Each robot node then publishes its own
 ``/robot_<i>/cmd_vel``. ``fan_out`` false gives every robot node its own subscription and its
 own inference, as the single-robot ``robot`` node does. With ``use_sim_time`` the host's
 ``/clock`` subscription drives every robot node's clock (one instead of one per robot).
@@ -116,18 +117,21 @@ class RobotGroup(Node):
         """Commands of robots that share a policy, a guard and suspects (hence poses): one observe, one forward pass.
 
         Row i of :func:`observe` depends only on robot i's own command, so filling every robot's
-        own command at once gives each row exactly what the robot's own call would give.
+        own command at once gives each row exactly what the robot's own call would give. The forward
+        pass takes every row of the swarm, whichever robots are due, so a robot's command is the same
+        bit for bit whichever robots act beside it (a float32 matrix product over another number of
+        rows can round differently, and a lockstep episode would then not repeat).
         """
         first, poses = batch[0]
         own = np.zeros((first.num_robots, 2))
         ids = [robot.robot_id for robot, _ in batch]
         for robot, _ in batch:
             own[robot.robot_id] = robot.own_command
-        observations = observe(poses, own, first.task)[ids]
-        finite = np.all(np.isfinite(observations), axis=1)
-        actions = np.full((len(batch), 2), np.nan)
-        if finite.any():
-            actions[finite] = first.policy.act(observations[finite])
+        swarm_rows = observe(poses, own, first.task)
+        finite_rows = np.all(np.isfinite(swarm_rows), axis=1)
+        swarm_actions = first.policy.act(np.where(finite_rows[:, None], swarm_rows, 0.0))
+        swarm_actions[~finite_rows] = np.nan
+        observations, actions = swarm_rows[ids], swarm_actions[ids]
         usable = np.all(np.isfinite(actions), axis=1)
         commands = np.zeros((len(batch), 2))
         if usable.any():
