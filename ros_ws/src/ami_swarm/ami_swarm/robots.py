@@ -8,16 +8,16 @@ machine. Every other parameter
 (``policy``, ``num_robots`` ...) is read by each robot node from the command line or the
 parameters file as usual.
 
-With ``fan_out`` (default) the host node ``robots`` holds the process's only subscription to
-each poses topic: it decodes every PoseArray once (numpy, from the CDR bytes), updates one
-:class:`~ami_swarm.pose_guard.PoseGuard` per distinct ``(num_robots, pose_timeout_s)``, tells
-each robot node, and computes the commands of the robots that are due in one
-:func:`epuck_sim.task.observe` call and one policy forward pass per loaded policy (the
-artifact is loaded once per process), over every robot's row whichever are due, so a robot's command
-does not depend on which robots act beside it and a lockstep episode repeats bit for bit. Each robot node then publishes its own
-``/robot_<i>/cmd_vel``. ``fan_out`` false gives every robot node its own subscription and its
-own inference, as the single-robot ``robot`` node does. With ``use_sim_time`` the host's
-``/clock`` subscription drives every robot node's clock (one instead of one per robot).
+With ``fan_out`` (default) the host node ``robots`` holds the process's only subscription to each
+poses topic: it decodes every PoseArray once (numpy, from the CDR bytes), updates one
+:class:`~ami_swarm.pose_guard.PoseGuard` per distinct ``(num_robots, pose_timeout_s)``, tells each
+robot node, and computes the commands of the robots that are due in one
+:func:`epuck_sim.task.observe` call and one policy forward pass per loaded policy (the artifact is
+loaded once per process), over every robot's row whichever are due, so a robot's command does not
+depend on which robots act beside it and a lockstep episode repeats bit for bit. Each robot node
+then publishes its own ``/robot_<i>/cmd_vel``. ``fan_out`` false gives every robot node its own
+subscription and its own inference, as the single-robot ``robot`` node does. With ``use_sim_time``
+the host's ``/clock`` subscription drives every robot node's clock (one instead of one per robot).
 """
 
 from __future__ import annotations
