@@ -16,10 +16,10 @@ from scipy import stats
 
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
 from training import evaluate
-from training.train_attack import added_defaults
 from training.logger import plt
 from training.study.layout import (ABLATIONS, DEFAULT_LAMBDA, LAMBDA_RUN, MAIN_METHODS, METRICS, SIGHT_TAG, TAG_OPTIONS,
                                     ZERO_SUM_TAG, is_planned, tag_options)
+from training.train_attack import added_defaults
 
 
 def load(results: Path) -> dict[str, list[dict]]:
