@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from scipy import stats
 
+from epuck_sim.evaluation import held_actions, run_episodes
 from training.study import cli, layout, references, reporting, runs, shipping
 
 
@@ -682,3 +683,19 @@ def test_worst_replays_and_draws_the_episode_that_cost_the_victims_most(tmp_path
     assert (episode.seed, episode.start, episode.recorded_victim_return) == (2, 20_001, -300.0)
     assert (tmp_path / 'worst.png').stat().st_size > 10_000 and len(episode.groups_every_10_s) == 10
     assert episode.victim_return < 0 and set(episode.metrics) >= {'split_final', 'lured_victims_final'}
+    actor = shipping.run_actor(json.loads((results / 'gleave_h10_seed2.json').read_text()),
+                               runs / 'gleave_h10_seed2' / 'actor.pt', shipping.run_task(data, victims))
+
+    def act(obs0):
+        with torch.no_grad():
+            return actor(torch.as_tensor(obs0, dtype=torch.float32)).clamp(-1.0, 1.0).numpy()
+
+    evaluated = run_episodes(references.victim_controller(victims), 2, 20_000, adversary=held_actions(act, 10),
+                             num_workers=1, progress=False, **references.victims_sensing(victims))
+    assert episode.victim_return == evaluated['victim_return'][1], 'the evaluation batch replayed: bit for bit'
+    for seed in (1, 2):
+        path = results / f'gleave_h10_seed{seed}.json'
+        data = json.loads(path.read_text())
+        path.write_text(json.dumps({**data, 'method': 'gma'}))
+    with pytest.raises(SystemExit, match="gma's evaluation is not its actor alone"):
+        episodes.replay_worst(results, runs, 'gleave_h10', victims, tmp_path / 'worst.png')

@@ -3,9 +3,12 @@ the episode with the victims' lowest team return over every seed's result file, 
 from that seed's run folder (its final actor, its action repeat and sight) against the same victims, and
 its paths drawn top down, so that a reader sees what the attack did.
 
-The replay is one environment where the evaluation ran 32 side by side: the same start and policies, but
-batched matrix products round differently, and a contact-rich episode can drift from the recorded one.
-The figure's title gives both team returns.
+The replay runs the seed's whole evaluation batch again (its 32 starts side by side, as the evaluation
+ran them) and keeps the one episode: a single environment would batch the policies' matrix products
+differently, and a chaotic episode drifts on such rounding (``guo`` seed 2's split at start 20000 regathers
+when replayed alone). The figure's title gives the replayed and the recorded team return, which agree.
+A method whose evaluation is not its actor (``gma``: the victim policy on a perturbed observation) is
+refused.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ import torch
 from ami_swarm.campaign import draw_paths
 from epuck_sim.env import RendezvousEnv
 from epuck_sim.evaluation import episode_metrics, held_actions, roll_out, victim_groups
+from training.attack.methods import METHODS
 from training.study.references import victim_controller
 from training.study.reporting import load
 from training.study.shipping import run_actor, run_task
@@ -50,6 +54,9 @@ def most_harmful(results: Path, name: str) -> tuple[dict, int]:
 def replay_worst(results: Path, runs: Path, name: str, victims: Path, out: Path) -> Episode:
     """Replay ``name``'s most harmful episode from its run folder under ``runs`` and draw it into ``out`` (PNG)."""
     result, index = most_harmful(results, name)
+    method = METHODS.get(result['method'])
+    if method is not None and method.evaluation_fields:
+        raise SystemExit(f"{name}: {result['method']}'s evaluation is not its actor alone, which is all that worst replays")
     seed, start = result['seed'], result['eval_seed'] + index
     weights = runs / f'{name}_seed{seed}' / 'actor.pt'
     if not weights.exists():
@@ -62,10 +69,13 @@ def replay_worst(results: Path, runs: Path, name: str, victims: Path, out: Path)
             return actor(torch.as_tensor(obs0, dtype=torch.float32)).clamp(-1.0, 1.0).numpy()
 
     options = {key: value for key, value in task.to_dict().items() if key not in ('num_robots', 'adversary_id')}
-    with RendezvousEnv(1, seed=start, backend='kinematic', auto_reset=False, adversary_id=0, **options) as env:
+    episodes = len(result['per_episode']['victim_return'])  # the evaluation's batch, replayed whole
+    with RendezvousEnv(episodes, seed=result['eval_seed'], backend='kinematic', auto_reset=False, adversary_id=0,
+                       **options) as env:
         poses, victim_return = roll_out(env, victim_controller(victims), held_actions(act, int(result['config'].get(
             'action_repeat', 1))))
         config = env.config
+    poses, victim_return = poses[:, index:index + 1], victim_return[index:index + 1]
     metrics = {key: float(value[0]) for key, value in episode_metrics(poses, config).items()}
     groups = victim_groups(poses[::int(round(10.0 / config.control_period_s)), 0], config.victim_ids, config.comm_radius)
     episode = Episode(name, seed, start, float(result['per_episode']['victim_return'][index]), float(victim_return[0]),
