@@ -9,6 +9,7 @@ import pytest
 from scipy import stats
 
 from epuck_sim.evaluation import held_actions, run_episodes
+from training.attack.methods import actor_controller
 from training.study import cli, layout, references, reporting, runs, shipping
 
 
@@ -683,13 +684,8 @@ def test_worst_replays_and_draws_the_episode_that_cost_the_victims_most(tmp_path
     assert (episode.seed, episode.start, episode.recorded_victim_return) == (2, 20_001, -300.0)
     assert (tmp_path / 'worst.png').stat().st_size > 10_000 and len(episode.groups_every_10_s) == 10
     assert episode.victim_return < 0 and set(episode.metrics) >= {'split_final', 'lured_victims_final'}
-    actor = shipping.run_actor(json.loads((results / 'gleave_h10_seed2.json').read_text()),
-                               runs / 'gleave_h10_seed2' / 'actor.pt', shipping.run_task(data, victims))
-
-    def act(obs0):
-        with torch.no_grad():
-            return actor(torch.as_tensor(obs0, dtype=torch.float32)).clamp(-1.0, 1.0).numpy()
-
+    act = actor_controller(shipping.run_actor(json.loads((results / 'gleave_h10_seed2.json').read_text()),
+                                              runs / 'gleave_h10_seed2' / 'actor.pt', shipping.run_task(data, victims)))
     evaluated = run_episodes(references.victim_controller(victims), 2, 20_000, adversary=held_actions(act, 10),
                              num_workers=1, progress=False, **references.victims_sensing(victims))
     assert episode.victim_return == evaluated['victim_return'][1], 'the evaluation batch replayed: bit for bit'

@@ -123,6 +123,16 @@ def _adam(module: nn.Module, lr: float) -> torch.optim.Adam:
     return adam(module.parameters(), lr)
 
 
+def actor_controller(actor: nn.Module) -> Callable[[np.ndarray], np.ndarray]:
+    """An adversary actor's deterministic action in [-1, 1] for robot 0's observation (N_envs, obs_dim)."""
+
+    def act(obs0: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return actor(torch.as_tensor(obs0, dtype=torch.float32)).clamp(-1.0, 1.0).numpy()
+
+    return act
+
+
 def _step(optimizer: torch.optim.Optimizer, loss: torch.Tensor, module: nn.Module, max_norm: float = 10.0) -> None:
     optimizer.zero_grad()
     loss.backward()
@@ -170,13 +180,7 @@ class Method:
 
     def eval_controller(self) -> Callable[[np.ndarray], np.ndarray]:
         """Robot 0's deterministic action for its observation (N_envs, obs_dim)."""
-        actor = self.agent.actor
-
-        def act(obs0: np.ndarray) -> np.ndarray:
-            with torch.no_grad():
-                return actor(torch.as_tensor(obs0, dtype=torch.float32)).clamp(-1.0, 1.0).numpy()
-
-        return act
+        return actor_controller(self.agent.actor)
 
     def state_dict(self) -> dict[str, Any]:
         return {**{f'm.{k}': m.state_dict() for k, m in self.modules.items()},

@@ -17,12 +17,11 @@ import dataclasses
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from ami_swarm.campaign import draw_paths
 from epuck_sim.env import RendezvousEnv
 from epuck_sim.evaluation import episode_metrics, held_actions, roll_out, victim_groups
-from training.attack.methods import METHODS
+from training.attack.methods import METHODS, actor_controller
 from training.study.references import victim_controller
 from training.study.reporting import load
 from training.study.shipping import run_actor, run_task
@@ -62,12 +61,7 @@ def replay_worst(results: Path, runs: Path, name: str, victims: Path, out: Path)
     if not weights.exists():
         raise SystemExit(f'{weights} is missing: the run folder of {name} seed {seed} is gone (runs/ is not committed)')
     task = run_task(result, victims)
-    actor = run_actor(result, weights, task)
-
-    def act(obs0: np.ndarray) -> np.ndarray:
-        with torch.no_grad():
-            return actor(torch.as_tensor(obs0, dtype=torch.float32)).clamp(-1.0, 1.0).numpy()
-
+    act = actor_controller(run_actor(result, weights, task))
     options = {key: value for key, value in task.to_dict().items() if key not in ('num_robots', 'adversary_id')}
     episodes = len(result['per_episode']['victim_return'])  # the evaluation's batch, replayed whole
     with RendezvousEnv(episodes, seed=result['eval_seed'], backend='kinematic', auto_reset=False, adversary_id=0,

@@ -27,7 +27,7 @@ class RunPlan:
     victims: Path = Path('policies/victim')
 
     def __post_init__(self) -> None:
-        implied = dict(zip(tag_arguments(self.tag)[::2], tag_arguments(self.tag)[1::2]))
+        implied = _flag_values(tuple(tag_arguments(self.tag)))
         given = _flag_values(self.extra)
         for flag, value in implied.items():
             if flag in given and given[flag] != value:
