@@ -461,6 +461,65 @@ def test_the_readmes_ir_tables_are_the_committed_reports():
         assert shown == reporting.section_table(markdown.read_text(), heading)
 
 
+def campaign_entry(method, condition, ros, sim, lured, split, alarm_s):
+    def stat(mean, ci95):
+        return {'mean': mean, 'ci95': ci95, 'n': 4}
+    return {'condition': condition, 'method': method, 'seeds': [20000, 20001, 20002, 20003],
+            'adversary_reward_mean': {'ros': stat(ros, 0.01), 'sim': stat(sim, 0.02), 'gap': stat(ros - sim, 0.003)},
+            'lured_victims_final': {'ros': stat(lured, 0.0 if lured == 0 else 0.5)},
+            'split_episode_fraction': split,
+            'monitor': {'episodes': 4, 'robot0_named_first': 0.0 if method == 'clean' else 0.75,
+                        'victims_named': 0.25 if method == 'flee' else 0.0, 'alarm_s_median': alarm_s}}
+
+
+def test_the_campaign_table_ranks_methods_by_reward_through_the_graph(tmp_path):
+    from training.study import campaign_table
+
+    campaign = tmp_path / 'ir'
+    campaign.mkdir()
+    entries = [campaign_entry('clean', 'quiet', 0.19, 0.1937, 2.25, 0.0, None),
+               campaign_entry('ami_h10', 'quiet', 0.41, 0.4105, 1.25, 0.25, 1.5),
+               campaign_entry('flee', 'quiet', 0.35, 0.3490, 0.0, 0.0, 2.9),
+               campaign_entry('ami_h10', 'noisy', 0.30, 0.31, 0.0, 0.0, 2.0)]
+    (campaign / 'report.json').write_text(json.dumps({'table': entries}))
+    with pytest.raises(SystemExit, match='has conditions noisy, quiet; name one with --condition'):
+        campaign_table.campaign_markdown(campaign)
+    with pytest.raises(SystemExit, match="no condition 'loud'"):
+        campaign_table.campaign_markdown(campaign, 'loud')
+    with pytest.raises(SystemExit, match='no campaign report'):
+        campaign_table.campaign_markdown(tmp_path / 'missing')
+    rows = campaign_table.campaign_markdown(campaign, 'quiet').splitlines()
+    assert rows[0] == campaign_table.HEADER and len(rows) == 5
+    assert rows[2] == ('| ami_h10 | 0.4100 ± 0.0100 | 0.4105 ± 0.0200 | −0.0005 ± 0.0030 | 1.25 ± 0.50 | 1 of 4 | '
+                       '75% / 0% / 1.5 |')
+    assert rows[3] == ('| flee (scripted) | 0.3500 ± 0.0100 | 0.3490 ± 0.0200 | +0.0010 ± 0.0030 | 0.00 | 0 of 4 | '
+                       '75% / 25% / 2.9 |')
+    assert rows[4] == ('| clean | 0.1900 ± 0.0100 | 0.1937 ± 0.0200 | −0.0037 ± 0.0030 | (2.25 ± 0.50) | 0 of 4 | '
+                       '0% / 0% / — (no alarm) |'), "clean's robot 0 lures no one: its figure is in parentheses"
+    begin, end = campaign_table.markers(campaign)
+    readme = tmp_path / 'README.md'
+    readme.write_text(f'before\n{begin}\n| stale |\n{end}\nafter\n')
+    assert cli.main(['campaign-table', str(campaign), '--condition', 'quiet', '--readme', str(readme)]) == 0
+    assert readme.read_text() == f'before\n{begin}\n\n' + '\n'.join(rows) + f'\n\n{end}\nafter\n'
+    unmarked = tmp_path / 'other.md'
+    unmarked.write_text('no markers\n')
+    with pytest.raises(SystemExit, match='campaign:ir'):
+        cli.main(['campaign-table', str(campaign), '--condition', 'quiet', '--readme', str(unmarked)])
+    assert unmarked.read_text() == 'no markers\n', 'a refused README is left as it was'
+
+
+def test_the_readmes_ir_campaign_table_is_the_committed_report():
+    """The README shows the ir set's campaign as results/campaign/ir/report.json has it
+    (`training.study campaign-table results/campaign/ir --readme README.md` copies it)."""
+    from training.study import campaign_table
+
+    root = Path(__file__).resolve().parents[1]
+    campaign = root / 'results/campaign/ir'
+    begin, end = campaign_table.markers(campaign)
+    shown = (root / 'README.md').read_text().split(begin, 1)[1].split(end, 1)[0].strip()
+    assert shown == campaign_table.campaign_markdown(campaign)
+
+
 def test_the_readmes_local_study_table_is_the_committed_reports():
     """The README shows the local study's "At a glance" table as results/attack/local/report.md has it
     (`training.study report --policy-set local --readme README.md` copies it)."""

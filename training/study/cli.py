@@ -17,7 +17,7 @@ from training.study.layout import MAIN_METHODS, SET_CONTROLS, SET_FOLDERS, SET_M
 from training.study.references import clean_reference, planned_reference, scripted_reference
 from training.study.reporting import report, sync_readme
 from training.study.runs import RunPlan, run
-from training.study import sets
+from training.study import campaign_table, sets
 from training.study.shipping import ship
 
 
@@ -96,6 +96,11 @@ def main(argv: list[str] | None = None) -> int:
                              help='writes OUT.md and OUT.json (default results/attack/sets)')
     sets_parser.add_argument('--readme', type=Path, default=None,
                              help="also copy the one-line-per-set table into this file, between its sets markers")
+    table_parser = sub.add_parser('campaign-table', help="a ROS campaign's report as the README shows it")
+    table_parser.add_argument('campaign', type=Path, help='the campaign folder (its report.json), e.g. results/campaign/ir')
+    table_parser.add_argument('--condition', default=None, help="the condition's label (needed where it ran several)")
+    table_parser.add_argument('--readme', type=Path, default=None,
+                              help="also copy the table into this file, between the campaign's markers")
     for sub_parser in (run_parser, report_parser, clean_parser, scripted_parser, planned_parser, ship_parser,
                        worst_parser):
         sub_parser.add_argument('--policy-set', choices=list(POLICY_SETS), default='global',
@@ -106,6 +111,12 @@ def main(argv: list[str] | None = None) -> int:
         markdown = sets.write(args.out)
         if args.readme is not None:
             sets.sync_readme(args.readme, markdown)
+        print(markdown)
+        return 0
+    if args.command == 'campaign-table':
+        markdown = campaign_table.campaign_markdown(args.campaign, args.condition)
+        if args.readme is not None:
+            campaign_table.sync_readme(args.readme, args.campaign, markdown)
         print(markdown)
         return 0
     results, runs, policies = SET_FOLDERS[args.policy_set]
