@@ -6,9 +6,11 @@
 #   tools/ir_study.sh [LANES] [SEEDS...]     (default: 2 lanes, one per core; seeds 1 2 3 4 5)
 # The lanes share one queue: first ami_h10 and its gleave_h10 control (action repeat 10), seed by seed;
 # then the zero-sum pair again with an adversary that sees every robot (*_sees_all, --adversary-sight
-# global); then the paper's five methods as the local study ran them (action repeat 1), seed by seed;
-# within a seed the zero-sum run (what a swarm engineer's loss is) first. gma trains exactly as gleave, so it
-# waits for gleave's run of its seed and objective and only evaluates it (--trained-run).
+# global); then the paper's five methods as the local study ran them (action repeat 1), seed by seed,
+# the quickest first (gleave and gma about 9 and 2 min a run on two lanes, guo 9, ami 17, wu 25), so a
+# session that stops mid-seed leaves the most finished runs; within a seed and method the zero-sum run
+# (what a swarm engineer's loss is) first. gma trains exactly as gleave, so it waits for gleave's run of
+# its seed and objective and only evaluates it (--trained-run).
 # Resumable: a run with a result file is skipped, an unfinished one resumes from its checkpoint; a lane
 # claims a run with mkdir, so two lanes of one invocation never train the same one (start one invocation
 # at a time). The lanes leave the report alone; it is rebuilt once they are all done.
@@ -28,7 +30,7 @@ for seed in "${seeds[@]}"; do
   for method in ami gleave; do jobs+=("$seed:$method:_h10_zs_sees_all"); done
 done
 for seed in "${seeds[@]}"; do
-  for method in gleave ami wu guo gma; do jobs+=("$seed:$method:_zs" "$seed:$method:"); done
+  for method in gleave gma guo ami wu; do jobs+=("$seed:$method:_zs" "$seed:$method:"); done
 done
 results=results/attack/ir
 
