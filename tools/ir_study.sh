@@ -37,6 +37,7 @@ results=results/attack/ir
 lane() {
   for job in "${jobs[@]}"; do
     IFS=: read -r seed method tag <<< "$job"
+    [[ -e $results/$method${tag}_seed$seed.json ]] && continue  # done: skip without starting Python
     mkdir "$claims/$seed$method$tag" 2>/dev/null || continue
     if [[ $method == gma ]]; then
       while [[ -d $claims/${seed}gleave$tag && ! -e $results/gleave${tag}_seed$seed.json && ! -e $claims/failed ]]; do
