@@ -282,11 +282,17 @@ def test_run_gives_gma_the_finished_gleave_run_of_its_seed(tmp_path, monkeypatch
     commands = []
     monkeypatch.setattr(runs.subprocess, 'run', lambda cmd, check: commands.append(cmd))
     write_result(tmp_path, 'gleave', 1, [0.3, 0.4, 0.35], [0, 0, 0])
-    runs.run(['gma'], [1, 2], tmp_path, ['--total-env-steps', '64000'], '', runs=tmp_path / 'runs')
-    first, second = commands
+    write_result(tmp_path, 'gleave', 3, [0.3, 0.4, 0.35], [0, 0, 0])
+    (tmp_path / 'runs' / 'gleave_seed1').mkdir(parents=True)
+    (tmp_path / 'runs' / 'gleave_seed1' / 'checkpoint.pt').write_bytes(b'')
+    runs.run(['gma'], [1, 2, 3], tmp_path, ['--total-env-steps', '64000'], '', runs=tmp_path / 'runs')
+    first, second, third = commands
     assert first[first.index('--trained-run') + 1] == str(tmp_path / 'runs' / 'gleave_seed1')
     assert '--trained-run' not in second  # no finished gleave run of seed 2: gma trains
     assert second[second.index('--run-dir') + 1] == str(tmp_path / 'runs' / 'gma_seed2')
+    assert '--trained-run' not in third, "gleave 3's result is here but not its run folder (a fresh checkout): gma trains"
+    ray = runs.RunPlan(tmp_path, runs=tmp_path / 'runs', trained_runs_here=False)
+    assert '--trained-run' in ray.command('gma', 3), 'on Ray the folder is on the node that trained it'
 
 
 def test_a_run_names_tags_stand_for_its_training_options():

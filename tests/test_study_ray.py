@@ -64,18 +64,23 @@ def test_ray_runs_get_the_local_commands_and_gma_the_gleave_run_of_its_seed(tmp_
     (ray_results / 'gleave_seed2.json').write_text('{}')   # finished before: skipped, gma 2 takes it
     (local_results / 'gleave_seed2.json').parent.mkdir()
     (local_results / 'gleave_seed2.json').write_text('{}')
+    (tmp_path / 'runs' / 'gleave_seed2').mkdir(parents=True)
+    (tmp_path / 'runs' / 'gleave_seed2' / 'checkpoint.pt').write_bytes(b'')   # and its run folder is here
     local = []
 
     def fake_run(cmd, check):
         local.append(cmd)
         method, seed = pair_of(cmd)
         layout.result_path(local_results, method, seed).write_text('{}')
+        run_dir = Path(cmd[cmd.index('--run-dir') + 1])
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / 'checkpoint.pt').write_bytes(b'')
 
     monkeypatch.setattr(runs.subprocess, 'run', fake_run)
     runs.run(methods, seeds, local_results, list(extra), '', runs=tmp_path / 'runs')
     order = [pair_of(cmd) for cmd in local]
     assert order.index(('gma', 1)) > order.index(('gleave', 1))   # locally too, gma 1 runs after gleave 1
-    plan = runs.RunPlan(ray_results, extra, '', tmp_path / 'runs')
+    plan = runs.RunPlan(ray_results, extra, '', tmp_path / 'runs', trained_runs_here=False)   # as study run --ray
     inline = Inline()
     assert cluster.drive(plan, plan.missing(methods, seeds), inline, progress=False) == []
     remote = [cmd for cmd, _, _ in inline.submitted]

@@ -145,7 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.command == 'run' and args.ray is not None:
         from training import cluster
 
-        plan = RunPlan(args.results, tuple(extra), args.tag, args.runs or runs, victims)
+        plan = RunPlan(args.results, tuple(extra), args.tag, args.runs or runs, victims, trained_runs_here=False)
         failures = cluster.run_on_ray(plan, plan.missing(args.methods, args.seeds), args.ray, args.ray_cpus_per_run)
         for failure in failures:
             method, seed = failure.pair

@@ -25,6 +25,9 @@ class RunPlan:
     tag: str = ''
     runs: Path = Path('runs/attack')
     victims: Path = Path('policies/victim')
+    trained_runs_here: bool = True
+    """whether finished run folders are on this machine, so a pair takes one only where it is (a fresh checkout
+    has result files but no run folders); False for Ray, where a folder is on the node that trained it"""
 
     def __post_init__(self) -> None:
         implied = _flag_values(tuple(tag_arguments(self.tag)))
@@ -44,14 +47,18 @@ class RunPlan:
 
     def command(self, method: str, seed: int) -> list[str]:
         """The pair's training command as of now: resuming its run folder, and taking the finished run of
-        the method it trains like (``--trained-run``) where that run's result file exists."""
+        the method it trains like (``--trained-run``) where that run's result file exists and, when
+        :attr:`trained_runs_here`, its run folder too (otherwise the pair trains, as that run did)."""
         cmd = [sys.executable, '-m', 'training.train_attack', '--method', method, '--seed', str(seed),
                '--victims', str(self.victims), '--run-dir', str(self.runs / f'{method}{self.tag}_seed{seed}'),
                '--resume', '--result-file', str(self.result_file(method, seed)), *tag_arguments(self.tag), *self.extra]
         like = METHODS[method].trains_like
-        if like is not None and self.result_file(like, seed).exists():
-            cmd += ['--trained-run', str(self.runs / f'{like}{self.tag}_seed{seed}')]
-        return cmd
+        if like is None or not self.result_file(like, seed).exists():
+            return cmd
+        trained = self.runs / f'{like}{self.tag}_seed{seed}'
+        if self.trained_runs_here and not (trained / 'checkpoint.pt').exists():
+            return cmd
+        return [*cmd, '--trained-run', str(trained)]
 
 
 def _flag_values(arguments: tuple[str, ...]) -> dict[str, str]:
