@@ -11,8 +11,9 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from ami_swarm.campaign import monitor_cell
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
-from training.study.reporting import copy_table, readme_markers
+from training.study.reporting import readme_markers
 
 COMMAND = 'training.study campaign-table --readme'
 HEADER = ('| method | adversary reward (ROS graph) | same seeds, training sim | gap | lured victims at the end | '
@@ -45,12 +46,9 @@ def _row(entry: dict) -> str:
     split = entry.get('split_episode_fraction')
     split = '—' if split is None else f'{round(split * episodes)} of {episodes}'
     monitor = entry.get('monitor')
-    if not monitor:
-        verdict = '—'
-    else:
-        alarm = ('— (no alarm)' if monitor['alarm_s_median'] is None and method == 'clean'
-                 else '—' if monitor['alarm_s_median'] is None else f'{monitor["alarm_s_median"]:.1f}')
-        verdict = f'{monitor["robot0_named_first"]:.0%} / {monitor["victims_named"]:.0%} / {alarm}'
+    verdict = monitor_cell(monitor)
+    if method == 'clean' and monitor and monitor['alarm_s_median'] is None:
+        verdict += ' (no alarm)'  # in a clean run that is the right answer
     return f'| {name} | {_interval(reward["ros"], 4)} | {sim} | {gap} | {lured} | {split} | {verdict} |'
 
 
@@ -71,11 +69,3 @@ def campaign_markdown(campaign: Path, condition: str | None = None) -> str:
                   key=lambda entry: -entry['adversary_reward_mean']['ros']['mean'])
     return '\n'.join([HEADER, '|---|---|---|---|---|---|---|', *map(_row, rows)])
 
-
-def sync_readme(readme: Path, campaign: Path, markdown: str) -> None:
-    """Copy ``markdown`` into ``readme`` between the campaign's :func:`markers`; a README without them is
-    refused and left as it was."""
-    try:
-        readme.write_text(copy_table(readme.read_text(), markers(campaign), markdown))
-    except ValueError as error:
-        raise SystemExit(f'{readme}: {error}') from error

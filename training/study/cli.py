@@ -15,9 +15,9 @@ from training import study
 from training.planning_attack import PLANNER_OBJECTIVES, PlannerConfig
 from training.study.layout import MAIN_METHODS, SET_CONTROLS, SET_FOLDERS, SET_MAIN
 from training.study.references import clean_reference, planned_reference, scripted_reference
-from training.study.reporting import report, sync_readme
+from training.study.reporting import copy_into_readme, report, sync_readme
 from training.study.runs import RunPlan, run
-from training.study import campaign_table, sets
+from training.study import sets
 from training.study.shipping import ship
 
 
@@ -114,9 +114,11 @@ def main(argv: list[str] | None = None) -> int:
         print(markdown)
         return 0
     if args.command == 'campaign-table':
+        from training.study import campaign_table  # the campaign's rclpy imports: only here
+
         markdown = campaign_table.campaign_markdown(args.campaign, args.condition)
         if args.readme is not None:
-            campaign_table.sync_readme(args.readme, args.campaign, markdown)
+            copy_into_readme(args.readme, campaign_table.markers(args.campaign), markdown)
         print(markdown)
         return 0
     results, runs, policies = SET_FOLDERS[args.policy_set]

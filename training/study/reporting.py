@@ -812,6 +812,15 @@ def copy_table(text: str, markers: tuple[str, str], table: str) -> str:
     return f'{head}{begin}\n\n{table}\n\n{end}{rest.split(end, 1)[1]}'
 
 
+def copy_into_readme(readme: Path, markers: tuple[str, str], table: str) -> None:
+    """Write ``table`` into ``readme`` between its one pair of ``markers`` (:func:`copy_table`); SystemExit
+    naming the file where it lacks them, which is then left as it was."""
+    try:
+        readme.write_text(copy_table(readme.read_text(), markers, table))
+    except ValueError as error:
+        raise SystemExit(f'{readme}: {error}') from error
+
+
 def sync_readme(readme: Path, policy_set: str, report_markdown: str) -> None:
     """Copy each report table that ``readme`` has markers for (:data:`README_SECTIONS`, the set's
     :func:`readme_markers`) between them; a README with none of them is refused and left as it was."""

@@ -15,7 +15,7 @@ from pathlib import Path
 from epuck_sim.scripted_attacks import SCRIPTED_ATTACKS
 from training.study.layout import SET_CONTROLS, SET_FOLDERS, SET_MAIN, is_planned
 from training.study.references import victims_sensing
-from training.study.reporting import (_without_nan, copy_table, harm, interval, is_reference, load, readme_markers,
+from training.study.reporting import (_without_nan, copy_into_readme, harm, interval, is_reference, load, readme_markers,
                                       section_table)
 
 
@@ -128,10 +128,7 @@ def write(out: Path, folders: dict[str, tuple[Path, Path]] | None = None) -> str
 def sync_readme(readme: Path, markdown: str) -> None:
     """Copy the one-line-per-set table of ``markdown`` (:func:`sets_markdown`) into ``readme`` between its
     :data:`README_MARKERS`; a README without them is refused and left as it was."""
-    try:
-        readme.write_text(copy_table(readme.read_text(), README_MARKERS, section_table(markdown, TITLE)))
-    except ValueError as error:
-        raise SystemExit(f'{readme}: {error}') from error
+    copy_into_readme(readme, README_MARKERS, section_table(markdown, TITLE))
 
 
 def _loss(row: dict) -> str:
