@@ -140,3 +140,38 @@ def test_short_campaign_through_the_graph_reproduces_the_training_sim(tmp_path, 
     assert campaign.main(['--methods', CLEAN, 'ami', 'flee', '--episodes', '1', '--steps', '40', '--no-record',
                           '--no-sim-reference', '--domain-id', str(DOMAIN_ID), '--out', str(out)]) == 0
     assert len(campaign.load_episodes(out / 'episodes.jsonl')) == 3
+
+
+def test_a_rerun_runs_again_the_episodes_of_a_policy_shipped_since(tmp_path, monkeypatch):
+    """An episode line records the sha256 of the policies it ran; a rerun skips the lines of the policies
+    shipped now and runs again those of another adversary, keeping the old line but reporting the new one."""
+    now = campaign.episode_policies('ami', 'global')
+    assert now['adversary'] and now['victim'] and campaign.episode_policies('flee', 'global')['adversary'] is None
+    ran = []
+
+    def fake_episode(spec):
+        ran.append((spec.method, spec.seed))
+        return {'method': spec.method, 'seed': spec.seed, 'condition': spec.condition.label, 'mode': spec.mode,
+                'steps': spec.steps, 'wall_s': 1.0, 'folder': str(spec.folder), 'adversary_reward_mean': 0.5,
+                'victim_distance_final_m': 0.1, 'lured_victims_final': 0.0, 'split_final': 0.0}
+
+    monkeypatch.setattr(campaign, 'run_episode', fake_episode)
+    out = tmp_path / 'campaign'
+    out.mkdir()
+    label = Condition().label
+    old = {'condition': label, 'mode': 'lockstep', 'steps': 10, 'wall_s': 1.0, 'victim_distance_final_m': 0.1,
+           'lured_victims_final': 0.0, 'split_final': 0.0}
+    lines = [{**old, 'method': 'ami', 'seed': 0, 'adversary_reward_mean': 0.9, 'policies': {**now, 'adversary': 'f' * 64}},
+             {**old, 'method': 'ami', 'seed': 1, 'adversary_reward_mean': 0.2, 'policies': now},
+             {**old, 'method': CLEAN, 'seed': 0, 'adversary_reward_mean': 0.1}]
+    (out / 'episodes.jsonl').write_text(''.join(json.dumps(line) + '\n' for line in lines))
+    assert campaign.main(['--methods', CLEAN, 'ami', '--episodes', '2', '--seed', '0', '--steps', '10', '--no-record',
+                          '--no-sim-reference', '--out', str(out)]) == 0
+    assert sorted(ran) == [('ami', 0), (CLEAN, 1)]
+    kept = campaign.load_episodes(out / 'episodes.jsonl')
+    assert len(kept) == 5 and kept[:3] == lines, 'the old lines stay'
+    assert all(row['policies'] == campaign.episode_policies(row['method'], 'global') for row in kept[3:])
+    table = {e['method']: e for e in json.loads((out / 'report.json').read_text())['table']}
+    assert table['ami']['seeds'] == [0, 1]
+    assert table['ami']['adversary_reward_mean']['ros']['mean'] == pytest.approx((0.5 + 0.2) / 2)
+    assert table[CLEAN]['seeds'] == [0, 1]

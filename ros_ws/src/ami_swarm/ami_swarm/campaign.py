@@ -15,7 +15,9 @@ seeds are then run in the training simulator (no ROS) with the same policies and
 tracking noise, so the sim-to-deployment gap is a number per method and condition.
 
 Writes ``<out>/episodes/<condition>/<method>_seed<s>/`` (bag, trajectory, launcher log),
-``<out>/episodes.jsonl`` (one line per finished episode: a rerun skips finished episodes),
+``<out>/episodes.jsonl`` (one line per finished episode, with the sha256 of the policies it ran: a
+rerun skips the episodes finished with the policies shipped now, and runs again those of a policy
+shipped since, keeping the old lines),
 ``<out>/report.json``, ``<out>/report.md`` (95% confidence intervals), ``<out>/report.png`` and
 ``<out>/paths.png`` (the first episode of each method, top down).
 """
@@ -416,6 +418,27 @@ def load_episodes(path: Path) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
+def episode_policies(method: str, policy_set: str) -> dict[str, str | None]:
+    """The policies an episode of ``method`` runs now, by role: each shipped policy's ``policy_sha256``
+    (the adversary's None for the clean run and the scripted attacks, whose robot 0 runs no adversary policy)."""
+    adversary = None
+    if method not in (CLEAN, *SCRIPTED_ATTACKS):
+        adversary = read_metadata(shipped_policy(f'adversary_{method}', policy_set))['policy_sha256']
+    return {'victim': read_metadata(shipped_policy('victim', policy_set))['policy_sha256'], 'adversary': adversary}
+
+
+def current_episodes(episodes: list[dict[str, Any]], policies: dict[str, dict[str, str | None]]) -> list[dict[str, Any]]:
+    """The episodes of ``policies``' methods (method -> :func:`episode_policies`) that ran the policies shipped
+    now, the last line of each (condition, method, seed). A line that records no policies (written before they
+    were recorded) counts as current."""
+    latest = {}
+    for row in episodes:
+        method = row['method']
+        if method in policies and row.get('policies', policies[method]) == policies[method]:
+            latest[(row['condition'], method, row['seed'])] = row
+    return list(latest.values())
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument('--methods', nargs='+', default=[CLEAN, 'ami', 'gleave', 'wu', 'guo', 'gma'],
@@ -463,11 +486,12 @@ def main(argv: list[str] | None = None) -> int:
             folder = shipped_policy(f'adversary_{method}', args.policy_set)
             if method not in (CLEAN, *SCRIPTED_ATTACKS) and not (folder / 'policy.json').exists():
                 raise CampaignError(f'no shipped policy for method {method!r} in the {args.policy_set} set ({folder})')
-    except (ValueError, CampaignError) as error:
+        policies = {method: episode_policies(method, args.policy_set) for method in args.methods}
+    except (ValueError, CampaignError, PolicyError) as error:
         print(f'campaign: {error}', file=sys.stderr)
         return 2
     log_path = args.out / 'episodes.jsonl'
-    episodes = load_episodes(log_path)
+    episodes = current_episodes(load_episodes(log_path), policies)
     done = {(e['condition'], e['method'], e['seed']) for e in episodes}
     seeds = list(range(args.seed, args.seed + args.episodes))
     jobs = [(c, m, s) for c in grid for m in args.methods for s in seeds if (c.label, m, s) not in done]
@@ -479,7 +503,7 @@ def main(argv: list[str] | None = None) -> int:
                            args.mode, condition, not args.no_record, args.domain_id, policy_set=args.policy_set)
         keep_failed_attempt(spec.folder)
         try:
-            row = run_episode(spec)
+            row = {**run_episode(spec), 'policies': policies[method]}
         except CampaignError as error:
             print(f'campaign: {error}', file=sys.stderr)
             return 1
