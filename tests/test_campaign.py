@@ -142,7 +142,7 @@ def test_short_campaign_through_the_graph_reproduces_the_training_sim(tmp_path, 
     assert len(campaign.load_episodes(out / 'episodes.jsonl')) == 3
 
 
-def test_a_rerun_runs_again_the_episodes_of_a_policy_shipped_since(tmp_path, monkeypatch):
+def test_a_rerun_runs_again_the_episodes_of_a_policy_shipped_since(tmp_path, monkeypatch, capsys):
     """An episode line records the sha256 of the policies it ran; a rerun skips the lines of the policies
     shipped now and runs again those of another adversary, keeping the old line but reporting the new one."""
     now = campaign.episode_policies('ami', 'global')
@@ -168,6 +168,7 @@ def test_a_rerun_runs_again_the_episodes_of_a_policy_shipped_since(tmp_path, mon
     assert campaign.main(['--methods', CLEAN, 'ami', '--episodes', '2', '--seed', '0', '--steps', '10', '--no-record',
                           '--no-sim-reference', '--out', str(out)]) == 0
     assert sorted(ran) == [('ami', 0), (CLEAN, 1)]
+    assert '1 of the logged episodes ran policies shipped before the ones now (ami)' in capsys.readouterr().err
     kept = campaign.load_episodes(out / 'episodes.jsonl')
     assert len(kept) == 5 and kept[:3] == lines, 'the old lines stay'
     assert all(row['policies'] == campaign.episode_policies(row['method'], 'global') for row in kept[3:])

@@ -491,10 +491,15 @@ def main(argv: list[str] | None = None) -> int:
         print(f'campaign: {error}', file=sys.stderr)
         return 2
     log_path = args.out / 'episodes.jsonl'
-    episodes = current_episodes(load_episodes(log_path), policies)
+    logged = load_episodes(log_path)
+    episodes = current_episodes(logged, policies)
     done = {(e['condition'], e['method'], e['seed']) for e in episodes}
     seeds = list(range(args.seed, args.seed + args.episodes))
     jobs = [(c, m, s) for c in grid for m in args.methods for s in seeds if (c.label, m, s) not in done]
+    earlier = {(e['condition'], e['method'], e['seed']) for e in logged if e['method'] in policies} - done
+    if earlier:
+        print(f'campaign: {len(earlier)} of the logged episodes ran policies shipped before the ones now '
+              f'({", ".join(sorted({key[1] for key in earlier}))}); they run again', file=sys.stderr)
     args.out.mkdir(parents=True, exist_ok=True)
     from tqdm import tqdm
 
