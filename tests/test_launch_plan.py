@@ -143,3 +143,43 @@ def test_the_launch_file_starts_the_plan_and_ends_with_the_episode_and_its_exit_
     with pytest.raises(RuntimeError):
         kept['sim'](types.SimpleNamespace(returncode=1), None)
     Path(params_file).unlink()
+
+
+class StandInGraph:
+    """What the launcher's node sees of a graph: every planned node up, every command topic connected, and
+    ``/mocap/poses`` read by the nodes of ``readers``."""
+
+    def __init__(self, specs, readers):
+        self.names = [name for spec in specs for name in spec.nodes]
+        self.readers = list(readers)
+
+    def get_node_names_and_namespaces(self):
+        return [(name.rsplit('/', 1)[1], name.rsplit('/', 1)[0] or '/') for name in self.names]
+
+    def count_publishers(self, topic):
+        return 1
+
+    def count_subscribers(self, topic):
+        return len(self.readers) if topic == '/mocap/poses' else 2
+
+    def get_subscriptions_info_by_topic(self, topic):
+        return [types.SimpleNamespace(node_name=name.rsplit('/', 1)[1], node_namespace=name.rsplit('/', 1)[0] or '/')
+                for name in (self.readers if topic == '/mocap/poses' else [])]
+
+
+def test_the_swarm_is_not_ready_before_the_monitor_reads_the_poses():
+    """The monitor subscribes to the poses only after loading and warming up its policy; the episode must not
+    start before, or its first seconds go unwatched (seen under load: an alarm at 4.9 s instead of 1.5 s)."""
+    from ami_swarm.launcher import Swarm
+
+    config = shipped_config()
+    specs = plan(config)
+    monitor = next(spec for spec in specs if spec.executable == 'swarm_monitor')
+    drivers = [spec.nodes[0] for spec in specs if spec.executable in ('robot', 'adversary', 'robots')]
+    assert drivers and monitor.nodes == ['/swarm_monitor']
+    waiting = Swarm(config, specs, StandInGraph(specs, drivers)).not_ready()
+    assert waiting == '/mocap/poses not connected to every robot and the monitor (not yet: swarm_monitor)'
+    assert Swarm(config, specs, StandInGraph(specs, [*drivers, *monitor.nodes])).not_ready() is None
+    set_parameter(config, '/launch_swarm', 'monitor', False)
+    unwatched = plan(config)
+    assert Swarm(config, unwatched, StandInGraph(unwatched, drivers)).not_ready() is None

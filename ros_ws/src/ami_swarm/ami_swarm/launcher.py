@@ -176,13 +176,17 @@ class Swarm:
             topic = rc.cmd_vel_topic(i)
             if self.node.count_publishers(topic) != 1 or self.node.count_subscribers(topic) < int(with_sim) + recorder:
                 return f'{topic} not connected'
-        # A robots process may read the poses once for all its robot nodes (its host node subscribes).
+        # A robots process may read the poses once for all its robot nodes (its host node subscribes). The
+        # monitor subscribes only once its victim policy is loaded and warmed up: an episode that started before
+        # would go unwatched for its first seconds on a busy machine.
         readers = {rc.node_name_of(info) for info in self.node.get_subscriptions_info_by_topic(rc.MOCAP_TOPIC)}
         drivers = [spec for spec in self.specs if spec.executable in ('robot', 'adversary', 'robots')]
-        unreached = [spec.label for spec in drivers if not readers.intersection(spec.nodes)]
-        if (unreached or self.node.count_subscribers(rc.MOCAP_TOPIC) < len(drivers) + recorder
+        watchers = [spec for spec in self.specs if spec.executable == 'swarm_monitor']
+        unreached = [spec.label for spec in (*drivers, *watchers) if not readers.intersection(spec.nodes)]
+        if (unreached or self.node.count_subscribers(rc.MOCAP_TOPIC) < len(drivers) + len(watchers) + recorder
                 or self.node.count_publishers(rc.MOCAP_TOPIC) < 1):
-            return f'{rc.MOCAP_TOPIC} not connected to every robot'
+            return f'{rc.MOCAP_TOPIC} not connected to every robot and the monitor' + (
+                f' (not yet: {", ".join(unreached)})' if unreached else '')
         if with_sim and self.node.count_subscribers(rc.GROUND_TRUTH_TOPIC) < 1 + recorder:
             return f'{rc.GROUND_TRUTH_TOPIC} has no subscriber'
         return None
