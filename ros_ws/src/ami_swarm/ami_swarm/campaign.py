@@ -496,10 +496,11 @@ def main(argv: list[str] | None = None) -> int:
     done = {(e['condition'], e['method'], e['seed']) for e in episodes}
     seeds = list(range(args.seed, args.seed + args.episodes))
     jobs = [(c, m, s) for c in grid for m in args.methods for s in seeds if (c.label, m, s) not in done]
-    earlier = {(e['condition'], e['method'], e['seed']) for e in logged if e['method'] in policies} - done
-    if earlier:
-        print(f'campaign: {len(earlier)} of the logged episodes ran policies shipped before the ones now '
-              f'({", ".join(sorted({key[1] for key in earlier}))}); they run again', file=sys.stderr)
+    logged_keys = {(e['condition'], e['method'], e['seed']) for e in logged}
+    again = [m for c, m, s in jobs if (c.label, m, s) in logged_keys]  # logged, but with other policies
+    if again:
+        print(f'campaign: {len(again)} of the logged episodes ran policies shipped before the ones now '
+              f'({", ".join(sorted(set(again)))}); they run again', file=sys.stderr)
     args.out.mkdir(parents=True, exist_ok=True)
     from tqdm import tqdm
 
